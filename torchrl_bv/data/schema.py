@@ -1,0 +1,140 @@
+"""The two reference environments and the tensors a dataset of each must hold.
+
+A :class:`EnvSchema` knows an environment's short name (used by recipes and the command
+line), its registered id, its default constructor arguments and, for given arguments, the
+trailing shape and dtype of every stored tensor (``docs/architecture.md`` section 1).
+
+Examples:
+    >>> from torchrl_bv.data.schema import get_schema
+    >>> schema = get_schema("predator_prey")
+    >>> fields = schema.fields(schema.default_kwargs)
+    >>> fields[("adversary", "observation")]
+    ((3, 16), torch.float32)
+    >>> fields[("agent", "action")]
+    ((1,), torch.int64)
+    >>> get_schema("LunarLander-v3").name
+    'lunar_lander'
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from tensordict.utils import NestedKey
+
+from torchrl_bv.data.errors import DatasetError
+from torchrl_bv.data.keys import KEYS, PREDATOR_PREY
+
+__all__ = ["ENV_SCHEMAS", "EnvSchema", "FieldSpec", "get_schema"]
+
+FieldSpec = tuple[tuple[int, ...], torch.dtype]
+
+
+def _common_fields() -> dict[NestedKey, FieldSpec]:
+    fields: dict[NestedKey, FieldSpec] = {key: ((1,), torch.bool) for key in KEYS.done_keys}
+    fields[KEYS.episode] = ((), torch.int64)
+    fields[KEYS.step] = ((), torch.int64)
+    return fields
+
+
+def _lunar_lander_fields(kwargs: Mapping[str, Any]) -> dict[NestedKey, FieldSpec]:
+    fields = _common_fields()
+    fields[KEYS.observation] = ((8,), torch.float32)
+    fields[KEYS.next_observation] = ((8,), torch.float32)
+    fields[KEYS.action] = ((2,), torch.float32)
+    fields[KEYS.next_reward] = ((1,), torch.float32)
+    return fields
+
+
+def predator_prey_obs_dims(kwargs: Mapping[str, Any]) -> dict[str, int]:
+    """Observation sizes of ``simple_tag`` (mpe2's layout; see ``operators.predator_prey``).
+
+    Every agent sees its velocity (2), position (2), the obstacles (2 each), the other agents
+    (2 each) and the velocities of the *good* agents other than itself (2 each).
+
+    Examples:
+        >>> predator_prey_obs_dims({"num_good": 1, "num_adversaries": 3, "num_obstacles": 2})
+        {'adversary': 16, 'agent': 14}
+    """
+    good, adv, obst = kwargs["num_good"], kwargs["num_adversaries"], kwargs["num_obstacles"]
+    base = 4 + 2 * obst + 2 * (good + adv - 1)
+    return {PREDATOR_PREY.adversary: base + 2 * good, PREDATOR_PREY.agent: base + 2 * (good - 1)}
+
+
+def _predator_prey_fields(kwargs: Mapping[str, Any]) -> dict[NestedKey, FieldSpec]:
+    fields = _common_fields()
+    dims = predator_prey_obs_dims(kwargs)
+    counts = {
+        PREDATOR_PREY.adversary: kwargs["num_adversaries"],
+        PREDATOR_PREY.agent: kwargs["num_good"],
+    }
+    for group, n in counts.items():
+        fields[KEYS.group(group, KEYS.observation)] = ((n, dims[group]), torch.float32)
+        fields[KEYS.next_group(group, KEYS.observation)] = ((n, dims[group]), torch.float32)
+        fields[KEYS.group(group, KEYS.action)] = ((n,), torch.int64)
+        fields[KEYS.next_group(group, KEYS.reward)] = ((n, 1), torch.float32)
+    return fields
+
+
+@dataclass(frozen=True)
+class EnvSchema:
+    """One supported environment.
+
+    Attributes:
+        name: short name used by recipes and ``torchrl-bv collect`` (``"lunar_lander"``).
+        env_id: the library's id (``"LunarLander-v3"``).
+        library: the package providing it.
+        default_kwargs: constructor arguments used when none are given.
+        make_fields: ``kwargs -> {key: (trailing shape, dtype)}`` of every stored tensor.
+        groups: agent groups (empty for a single agent).
+    """
+
+    name: str
+    env_id: str
+    library: str
+    default_kwargs: Mapping[str, Any]
+    make_fields: Callable[[Mapping[str, Any]], dict[NestedKey, FieldSpec]]
+    groups: tuple[str, ...] = field(default=())
+
+    def fields(self, kwargs: Mapping[str, Any] | None = None) -> dict[NestedKey, FieldSpec]:
+        """Expected ``{key: (trailing shape, dtype)}`` for constructor ``kwargs``."""
+        return self.make_fields({**self.default_kwargs, **(kwargs or {})})
+
+    def matches(self, name: str) -> bool:
+        """Whether ``name`` is this environment's short name or id."""
+        return name in (self.name, self.env_id)
+
+
+ENV_SCHEMAS: dict[str, EnvSchema] = {
+    "lunar_lander": EnvSchema(
+        name="lunar_lander",
+        env_id="LunarLander-v3",
+        library="gymnasium",
+        default_kwargs={"continuous": True},
+        make_fields=_lunar_lander_fields,
+    ),
+    "predator_prey": EnvSchema(
+        name="predator_prey",
+        env_id="simple_tag_v3",
+        library="mpe2",
+        default_kwargs={"num_good": 1, "num_adversaries": 3, "num_obstacles": 2, "max_cycles": 25},
+        make_fields=_predator_prey_fields,
+        groups=PREDATOR_PREY.groups,
+    ),
+}
+
+
+def get_schema(name: str) -> EnvSchema:
+    """The schema whose short name or id is ``name``.
+
+    Raises:
+        DatasetError: ``name`` is not a supported environment.
+    """
+    for schema in ENV_SCHEMAS.values():
+        if schema.matches(name):
+            return schema
+    known = ", ".join(f"{s.name!r} ({s.env_id})" for s in ENV_SCHEMAS.values())
+    raise DatasetError(None, f"env_name: unknown environment {name!r}; expected one of {known}")
