@@ -1,0 +1,16 @@
+"""World models: diagonal-Gaussian transition models for one or several agent groups."""
+
+from torchrl_bv.modules.agent_mlp import AgentMLP
+from torchrl_bv.modules.gaussian_world_model import GaussianWorldModel
+from torchrl_bv.modules.multi_group import MultiGroupWorldModel
+from torchrl_bv.modules.normalizer import Normalizer
+from torchrl_bv.modules.transition import GaussianTransition, transition_module
+
+__all__ = [
+    "AgentMLP",
+    "GaussianTransition",
+    "GaussianWorldModel",
+    "MultiGroupWorldModel",
+    "Normalizer",
+    "transition_module",
+]
