@@ -1,0 +1,135 @@
+"""One epoch of twin meta-optimised training vs one epoch of single-model training.
+
+Both run on the same ~49,000 LunarLander-sized transitions (8-D observation, 2-D action,
+i.e. 10-D in / 8-D out; the training split of ~70,000), mini-batches of 64, t-Adam lr
+1e-4, the reference world model (3 x 100 ReLU). Validation is a ~14,700-transition split.
+
+* twin: ``TwinMetaOptimizer.train_epoch`` - both twins trained on the same batches, the
+  meta-objective evaluated for both twins, the REINFORCE step on the meta-policy, the
+  winner copy and the kept model's validation statistics;
+* single: ``FixedAlphaTrainer.train_epoch`` with a fixed alpha - one model, the same loop,
+  its meta-objective and validation statistics.
+
+Epochs are interleaved (order alternating) and the ratios of the median and of the minimum
+epoch times are printed (target: <= 1.25); on a shared machine the minimum is the less
+disturbed estimate. ``--vectorize vmap`` measures the generic torch.vmap twins
+instead of the default (batched twins for a single-agent model).
+
+Run: ``python benchmarks/bench_twin_epoch.py [--repeats 3] [--meta weighted|openloop]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_bv.meta import FixedAlphaTrainer, OpenLoopNLL, TwinMetaOptimizer, WeightedMeanWorst
+from torchrl_bv.modules import GaussianWorldModel
+from torchrl_bv.objectives import IDMOLoss
+
+OBS, ACT, HIDDEN, BATCH, LR = 8, 2, 100, 64, 1e-4
+EPISODE = 200
+
+
+def make_data(n: int, seed: int) -> TensorDict:
+    """Chained episodes of ``EPISODE`` steps with smooth nonlinear dynamics."""
+    g = torch.Generator().manual_seed(seed)
+    episodes = -(-n // EPISODE)
+    obs = torch.empty(episodes, EPISODE + 1, OBS)
+    obs[:, 0] = torch.randn(episodes, OBS, generator=g)
+    act = torch.rand(episodes, EPISODE, ACT, generator=g) * 2 - 1
+    for t in range(EPISODE):
+        s = obs[:, t]
+        nxt = s + 0.05 * torch.tanh(s.roll(1, -1)) + 0.02 * torch.randn(s.shape, generator=g)
+        nxt[:, :2] += 0.05 * act[:, t]
+        obs[:, t + 1] = nxt
+    step = torch.arange(EPISODE).expand(episodes, EPISODE)
+    episode = torch.arange(episodes).unsqueeze(-1).expand(episodes, EPISODE)
+    td = TensorDict(
+        {
+            "observation": obs[:, :-1].reshape(-1, OBS),
+            "action": act.reshape(-1, ACT),
+            ("next", "observation"): obs[:, 1:].reshape(-1, OBS),
+            "episode": episode.reshape(-1),
+            "step": step.reshape(-1),
+        },
+        batch_size=[episodes * EPISODE],
+    )
+    return td[:n]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--samples", type=int, default=49_000)
+    parser.add_argument("--val-samples", type=int, default=14_700)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--meta", choices=["weighted", "openloop"], default="weighted")
+    parser.add_argument("--vectorize", choices=["auto", "batched", "vmap"], default="auto")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    device = torch.device(args.device)
+    train = make_data(args.samples, 0).to(device)
+    val = make_data(args.val_samples, 1).to(device)
+    if args.meta == "weighted":
+        meta = WeightedMeanWorst(0.5)
+    else:
+        meta = OpenLoopNLL(horizon=10, num_sequences=256, seed=0)
+
+    def model() -> GaussianWorldModel:
+        torch.manual_seed(0)
+        wm = GaussianWorldModel(OBS, ACT, hidden_sizes=(HIDDEN,) * 3).to(device)
+        return wm.fit_normalizer(train)
+
+    trainers = {
+        "single": FixedAlphaTrainer(IDMOLoss(model(), alpha=0.5), meta, lr=LR, batch_size=BATCH),
+        "twin": TwinMetaOptimizer(
+            IDMOLoss(model()), meta, lr=LR, batch_size=BATCH, vectorize=args.vectorize
+        ),
+    }
+    small = train[: 4 * BATCH]  # warm-up: allocator, autograd, optimiser state, windows
+    for trainer in trainers.values():
+        trainer.train_epoch(small, val)
+
+    wall = {name: [] for name in trainers}
+    cpu = {name: [] for name in trainers}
+    names = list(trainers)
+    for r in range(args.repeats):
+        for name in names if r % 2 == 0 else names[::-1]:
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            start_wall, start_cpu = time.perf_counter(), time.thread_time()
+            trainers[name].train_epoch(train, val)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            cpu[name].append(time.thread_time() - start_cpu)
+            wall[name].append(time.perf_counter() - start_wall)
+    steps = -(-args.samples // BATCH)
+    print(
+        f"device={device}, threads={args.threads}, meta={meta!r}, "
+        f"twins={trainers['twin'].vectorize}"
+    )
+    for name in names:
+        med = statistics.median(wall[name])
+        print(
+            f"{name:>6}: median epoch {med:.3f} s wall ({1e6 * med / steps:.0f} us/step), "
+            f"{statistics.median(cpu[name]):.3f} s CPU; wall of each repeat: "
+            + ", ".join(f"{v:.3f}" for v in wall[name])
+        )
+    for label, times in (("wall", wall), ("CPU", cpu)):
+        ratio = statistics.median(times["twin"]) / statistics.median(times["single"])
+        best = min(times["twin"]) / min(times["single"])
+        print(
+            f"ratio twin / single ({label} time): {ratio:.3f} of medians, {best:.3f} of minima "
+            "(target <= 1.25)"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,200 @@
+import math
+import random
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_bv.meta import (
+    BetaMetaPolicy,
+    FixedAlphaTrainer,
+    MetaOptimizationError,
+    TwinMetaOptimizer,
+    WeightedMeanWorst,
+)
+from torchrl_bv.modules import GaussianWorldModel
+from torchrl_bv.objectives import IDMOLoss, MeanNLLLoss
+from torchrl_bv.trainers import CHECKPOINT_NAME, CheckpointError, fit, load_checkpoint, scalars_dir
+
+
+def _data(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    obs, act = torch.randn(n, 2, generator=g), torch.randn(n, 1, generator=g)
+    noise = 0.05 * torch.randn(n, 2, generator=g) / torch.rand(n, 1, generator=g).clamp_min(0.05)
+    nxt = TensorDict(observation=0.8 * obs + 0.3 * act + noise, batch_size=[n])
+    return TensorDict(observation=obs, action=act, next=nxt, batch_size=[n])
+
+
+TRAIN, VAL = _data(96, 0), _data(32, 1)
+
+
+def _twins(hidden=8, seed=0):
+    torch.manual_seed(seed)
+    model = GaussianWorldModel(2, 1, hidden_sizes=(hidden,)).fit_normalizer(TRAIN)
+    return TwinMetaOptimizer(
+        IDMOLoss(model),
+        WeightedMeanWorst(0.8),
+        policy=BetaMetaPolicy(),
+        lr=1e-2,
+        meta_lr=5e-2,
+        batch_size=32,
+        seed=seed,
+    )
+
+
+class _KilledError(Exception):
+    pass
+
+
+def _rng_probe(draws):
+    def callback(epoch, stats):
+        draws.append((epoch, float(torch.rand(())), float(np.random.rand()), random.random()))
+
+    return callback
+
+
+def _seed_everything(seed):
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def _read_scalars(log_dir):
+    return {p.name: p.read_text() for p in sorted(scalars_dir(log_dir).glob("*.csv"))}
+
+
+def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
+    _seed_everything(123)
+    full_draws = []
+    full = _twins()
+    history = fit(
+        full,
+        TRAIN,
+        VAL,
+        epochs=5,
+        log_dir=tmp_path / "full",
+        checkpoint_dir=tmp_path / "full_ckpt",
+        checkpoint_every=2,
+        progress=False,
+        callbacks=[_rng_probe(full_draws)],
+    )
+
+    _seed_everything(123)
+    draws = []
+
+    def kill(epoch, stats):
+        if epoch == 2:  # epoch 2 is logged but its checkpoint (every 2) is not written
+            raise _KilledError
+
+    with pytest.raises(_KilledError):
+        fit(
+            _twins(),
+            TRAIN,
+            VAL,
+            epochs=5,
+            log_dir=tmp_path / "run",
+            checkpoint_dir=tmp_path / "ckpt",
+            checkpoint_every=2,
+            progress=False,
+            callbacks=[_rng_probe(draws), kill],
+        )
+    assert load_checkpoint(tmp_path / "ckpt" / CHECKPOINT_NAME)["epoch"] == 2
+    _seed_everything(999)  # a fresh process would not share the global RNG states
+    resumed = _twins()
+    resumed_history = fit(
+        resumed,
+        TRAIN,
+        VAL,
+        epochs=5,
+        log_dir=tmp_path / "run",
+        checkpoint_dir=tmp_path / "ckpt",
+        checkpoint_every=2,
+        progress=False,
+        callbacks=[_rng_probe(draws)],
+    )
+    assert resumed_history == history
+    assert [d for d in draws if d[0] >= 2][1:] == full_draws[2:]  # RNG restored too
+    for p, q in zip(full.world_model.parameters(), resumed.world_model.parameters()):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+    for key, value in full.policy.state_dict().items():
+        torch.testing.assert_close(resumed.policy.state_dict()[key], value, rtol=0, atol=0)
+    assert _read_scalars(tmp_path / "run") == _read_scalars(tmp_path / "full")
+    rows = (scalars_dir(tmp_path / "run") / "alpha_mean.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [0, 1, 2, 3, 4]
+    assert float(rows[-1].split(",")[1]) == pytest.approx(history[-1]["alpha_mean"])
+
+
+def test_finished_run_resumes_to_nothing_and_extends(tmp_path):
+    kwargs = dict(log_dir=tmp_path / "logs", checkpoint_dir=tmp_path / "ckpt", progress=False)
+    first = fit(_twins(), TRAIN, VAL, epochs=2, **kwargs)
+    again = fit(_twins(), TRAIN, VAL, epochs=2, **kwargs)
+    assert again == first
+    longer = fit(_twins(), TRAIN, VAL, epochs=3, **kwargs)
+    assert longer[:2] == first and len(longer) == 3
+
+
+def test_checkpoint_of_another_model_or_recipe_is_refused(tmp_path):
+    kwargs = dict(logger=None, checkpoint_dir=tmp_path / "ckpt", progress=False)
+    fit(_twins(), TRAIN, VAL, epochs=1, config={"recipe": "lunar_lander"}, **kwargs)
+    with pytest.raises(CheckpointError, match="different run.*model"):
+        fit(_twins(hidden=16), TRAIN, VAL, epochs=2, config={"recipe": "lunar_lander"}, **kwargs)
+    with pytest.raises(CheckpointError, match="different run.*config"):
+        fit(_twins(), TRAIN, VAL, epochs=2, config={"recipe": "predator_prey"}, **kwargs)
+    fixed = FixedAlphaTrainer(MeanNLLLoss(_twins().world_model))
+    with pytest.raises(CheckpointError, match="trainer"):
+        fit(fixed, TRAIN, VAL, epochs=2, config={"recipe": "lunar_lander"}, **kwargs)
+    # resume=False starts afresh and overwrites the checkpoint.
+    fit(_twins(hidden=16), TRAIN, VAL, epochs=1, resume=False, **kwargs)
+
+
+def test_corrupt_or_foreign_checkpoint_gives_one_clear_error(tmp_path):
+    path = tmp_path / "ckpt" / CHECKPOINT_NAME
+    path.parent.mkdir()
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        fit(_twins(), TRAIN, VAL, epochs=1, logger=None, checkpoint_dir=path.parent)
+    torch.save({"some": "dict"}, path)
+    with pytest.raises(CheckpointError, match="not a torchrl_bv checkpoint"):
+        fit(_twins(), TRAIN, VAL, epochs=1, logger=None, checkpoint_dir=path.parent)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_failure_keeps_the_last_good_checkpoint(tmp_path):
+    twins = _twins()
+    fit(twins, TRAIN, VAL, epochs=2, logger=None, checkpoint_dir=tmp_path, progress=False)
+    before = (tmp_path / CHECKPOINT_NAME).read_bytes()
+    twins.meta_objective = lambda model, data: math.nan
+    with pytest.raises(MetaOptimizationError, match="epoch 2"):
+        fit(twins, TRAIN, VAL, epochs=4, logger=None, checkpoint_dir=tmp_path, progress=False)
+    assert (tmp_path / CHECKPOINT_NAME).read_bytes() == before
+    assert not list(tmp_path.glob(".*tmp"))
+    assert load_checkpoint(tmp_path / CHECKPOINT_NAME)["epoch"] == 2
+
+
+def test_fixed_alpha_trainer_runs_through_fit_with_tensorboard(tmp_path):
+    pytest.importorskip("tensorboard")
+    torch.manual_seed(0)
+    model = GaussianWorldModel(2, 1, hidden_sizes=(8,)).fit_normalizer(TRAIN)
+    trainer = FixedAlphaTrainer(IDMOLoss(model, alpha=0.25), WeightedMeanWorst(0.5), lr=1e-2)
+    history = fit(
+        trainer, TRAIN, VAL, epochs=2, logger="tensorboard", log_dir=tmp_path, progress=False
+    )
+    assert [h["alpha_mean"] for h in history] == [0.25, 0.25]
+    assert list(tmp_path.rglob("events.out.tfevents*"))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"epochs": 0}, "epochs"),
+        ({"checkpoint_every": 0}, "checkpoint_every"),
+        ({"logger": "mlflow"}, "logger"),
+        ({"resume": "yes"}, "resume"),
+    ],
+)
+def test_invalid_fit_arguments(kwargs, field, tmp_path):
+    options = {"epochs": 1, "log_dir": tmp_path, **kwargs}
+    with pytest.raises(ValueError, match=field):
+        fit(_twins(), TRAIN, VAL, **options)

@@ -1,0 +1,219 @@
+"""Machinery shared by the twin meta-optimiser and the fixed-alpha trainer."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.objectives import LossModule
+
+from torchrl_bv.meta.objectives import nll_statistics
+
+__all__ = ["LOG_KEYS", "EpochLogKeys"]
+
+
+@dataclass(frozen=True)
+class EpochLogKeys:
+    """Names of the per-epoch statistics (logger scalars, step = epoch).
+
+    Hyperparameters are logged as ``f"{name}_mean"`` / ``f"{name}_sample"`` for every name of
+    the meta-policy (``alpha_mean``, ``alpha_sample`` for the default policy).
+
+    Attributes:
+        epoch: index of the finished epoch (0-based).
+        meta_base: meta-objective of the base twin (trained with the policy mean).
+        meta_sample: meta-objective of the sample twin (trained with a drawn value).
+        meta_delta: ``meta_sample - meta_base`` (the REINFORCE advantage; NaN if skipped).
+        winner_sample: ``1.0`` when the sample twin won (its parameters were kept).
+        policy_updated: ``1.0`` when the meta-policy took a step this epoch.
+        nonfinite_base: ``1.0`` when the base twin's loss or meta-objective was NaN/inf.
+        nonfinite_sample: same for the sample twin.
+        train_nll_mean: mean over the epoch's batches of the kept model's batch-mean NLL.
+        train_nll_worst: mean over the epoch's batches of the kept model's batch-worst NLL.
+        val_meta: meta-objective of the kept model on the validation data.
+        val_nll_mean: mean raw NLL of the kept model over the validation data.
+        val_nll_worst: worst raw NLL of the kept model over the validation data.
+    """
+
+    epoch: str = "epoch"
+    meta_base: str = "meta_base"
+    meta_sample: str = "meta_sample"
+    meta_delta: str = "meta_delta"
+    winner_sample: str = "winner_sample"
+    policy_updated: str = "policy_updated"
+    nonfinite_base: str = "nonfinite_base"
+    nonfinite_sample: str = "nonfinite_sample"
+    train_nll_mean: str = "train_nll_mean"
+    train_nll_worst: str = "train_nll_worst"
+    val_meta: str = "val_meta"
+    val_nll_mean: str = "val_nll_mean"
+    val_nll_worst: str = "val_nll_worst"
+
+    @staticmethod
+    def mean(name: str) -> str:
+        """Log name of a hyperparameter's policy mean, e.g. ``"alpha_mean"``."""
+        return f"{name}_mean"
+
+    @staticmethod
+    def sample(name: str) -> str:
+        """Log name of a hyperparameter's sampled value, e.g. ``"alpha_sample"``."""
+        return f"{name}_sample"
+
+
+LOG_KEYS = EpochLogKeys()
+
+
+def _positive_int(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return value
+
+
+def _non_negative_float(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0.0:
+        raise ValueError(f"{name} must be a float >= 0, got {value!r}")
+    return float(value)
+
+
+def model_data_keys(world_model: nn.Module) -> list[NestedKey]:
+    """The TensorDict entries a world model reads to score transitions."""
+    keys: list[NestedKey] = []
+    for sub in world_model.submodels():
+        tk = sub.tensor_keys
+        for key in (tk.observation, tk.action, tk.next_observation, tk.mask):
+            if key not in keys:
+                keys.append(key)
+    return keys
+
+
+class EpochTrainerBase:
+    """Data handling, statistics and RNG shared by the twin and fixed-alpha trainers.
+
+    Subclasses implement :meth:`_train_epoch`; :meth:`train_epoch` does the bookkeeping.
+    """
+
+    def __init__(
+        self,
+        loss_module: LossModule,
+        meta_objective: Callable[[nn.Module, TensorDictBase], float] | None,
+        *,
+        batch_size: int,
+        lr: float,
+        optimizer_kwargs: dict[str, Any] | None,
+        seed: int,
+        drop_last: bool,
+        val_statistics: bool,
+    ) -> None:
+        if not isinstance(loss_module, LossModule) or not hasattr(loss_module, "world_model"):
+            raise ValueError(
+                "loss_module must be a torchrl_bv.objectives loss (a torchrl LossModule with a "
+                f"world_model), got {type(loss_module).__name__}"
+            )
+        if meta_objective is not None and not callable(meta_objective):
+            raise ValueError(
+                "meta_objective must be a callable (world_model, data) -> float, got "
+                f"{meta_objective!r}"
+            )
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f"seed must be an int, got {seed!r}")
+        for name, value in (("drop_last", drop_last), ("val_statistics", val_statistics)):
+            if not isinstance(value, bool):
+                raise ValueError(f"{name} must be a bool, got {value!r}")
+        self.loss_module = loss_module
+        self.world_model: nn.Module = loss_module.world_model
+        self.meta_objective = meta_objective
+        self.batch_size = _positive_int("batch_size", batch_size)
+        self.lr = _non_negative_float("lr", lr)
+        self.optimizer_kwargs = dict(optimizer_kwargs or {})
+        self.seed = seed
+        self.drop_last = drop_last
+        self.val_statistics = val_statistics
+        self.epoch = 0
+        self.generator = torch.Generator().manual_seed(seed)
+        self._data_keys = model_data_keys(self.world_model)
+        self._selected: tuple[TensorDictBase, TensorDictBase] | None = None
+
+    # ------------------------------------------------------------------ data
+    def _select(self, data: TensorDictBase) -> TensorDictBase:
+        if self._selected is not None and self._selected[0] is data:
+            return self._selected[1]
+        if data.batch_dims != 1 or data.batch_size.numel() == 0:
+            raise ValueError(
+                f"train_data must be a non-empty TensorDict of transitions [N], got batch size "
+                f"{tuple(data.batch_size)}"
+            )
+        selected = data.select(*self._data_keys, strict=False)
+        self._selected = (data, selected)
+        return selected
+
+    def epoch_batches(self, train_data: TensorDictBase) -> list[TensorDictBase]:
+        """This epoch's mini-batches: one shuffle from ``self.generator``, then slices.
+
+        The whole split is gathered once in the shuffled order and cut into contiguous
+        slices, so no TensorDict is built per sample and the batch order is reproducible.
+        """
+        data = self._select(train_data)
+        perm = torch.randperm(data.shape[0], generator=self.generator).to(data.device)
+        batches = list(data[perm].split(self.batch_size))
+        if self.drop_last and len(batches) > 1 and batches[-1].shape[0] < self.batch_size:
+            batches.pop()
+        return batches
+
+    # ------------------------------------------------------------ statistics
+    def _validation_statistics(self, val_data: TensorDictBase | None) -> dict[str, float]:
+        if val_data is None or not self.val_statistics:
+            return {}
+        mean, worst = nll_statistics(self.world_model, val_data)
+        return {
+            LOG_KEYS.val_nll_mean: float(mean.mean()),
+            LOG_KEYS.val_nll_worst: float(worst.mean()),
+        }
+
+    def _meta(self, val_data: TensorDictBase | None) -> float:
+        if self.meta_objective is None or val_data is None:
+            return math.nan
+        with torch.no_grad():
+            return float(self.meta_objective(self.world_model, val_data))
+
+    # ------------------------------------------------------------ interface
+    def train_epoch(
+        self, train_data: TensorDictBase, val_data: TensorDictBase | None = None
+    ) -> dict[str, float]:
+        """Trains one epoch on ``train_data`` and scores on ``val_data``; returns the stats.
+
+        The keys of the returned dict are :data:`LOG_KEYS` (plus the hyperparameters).
+        """
+        stats = self._train_epoch(train_data, val_data)
+        stats[LOG_KEYS.epoch] = float(self.epoch)
+        self.epoch += 1
+        return stats
+
+    def _train_epoch(
+        self, train_data: TensorDictBase, val_data: TensorDictBase | None
+    ) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _base_state(self) -> dict[str, Any]:
+        return {"epoch": self.epoch, "generator": self.generator.get_state()}
+
+    def _load_base_state(self, state: dict[str, Any]) -> None:
+        self.epoch = int(state["epoch"])
+        self.generator.set_state(state["generator"])
+
+
+def column_stats(nll: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Batch mean and worst raw NLL per column (detached), ``[M]`` each."""
+    nll = nll.detach().reshape(-1, nll.shape[-1])
+    if mask is None:
+        return nll.mean(0), nll.amax(0)
+    mask = mask.reshape(nll.shape)
+    count = mask.sum(0).clamp_min(1).to(nll.dtype)
+    mean = torch.where(mask, nll, torch.zeros_like(nll)).sum(0) / count
+    worst = torch.where(mask, nll, torch.full_like(nll, -torch.inf)).amax(0)
+    return mean, worst

@@ -1,0 +1,138 @@
+"""One learner with fixed loss hyperparameters: the Mean/Worst/IDMO/SPMO baselines."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.objectives import LossModule
+
+from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, column_stats
+from torchrl_bv.meta.errors import MetaOptimizationError
+from torchrl_bv.optim import TAdam
+
+__all__ = ["FixedAlphaTrainer"]
+
+
+def _coefficient(loss_module: LossModule, name: str) -> float:
+    value = getattr(loss_module, name, None)
+    if value is None:  # Mean / Worst report their implied (alpha, beta) as class constants.
+        value = getattr(loss_module, f"_fixed_{name}", math.nan)
+    return float(value)
+
+
+class FixedAlphaTrainer(EpochTrainerBase):
+    """Trains one world model with the loss's own, fixed ``alpha``/``beta``.
+
+    The baselines of the reference experiments (Mean, Worst, fixed IDMO/SPMO) run through
+    the same epoch loop, batch order, t-Adam optimiser, statistics and checkpoints as
+    :class:`~torchrl_bv.meta.TwinMetaOptimizer`, so comparisons are like for like; only the
+    twin and policy machinery is absent. The model is trained directly (no vmap).
+
+    Args:
+        loss_module: any :mod:`torchrl_bv.objectives` loss.
+        meta_objective: optional callable ``(world_model, data) -> float`` reported as
+            ``val_meta`` each epoch (it does not influence training).
+
+    Keyword Args:
+        lr: t-Adam learning rate. Defaults to ``1e-4``.
+        batch_size: mini-batch size. Defaults to ``64``.
+        optimizer_kwargs: extra :class:`~torchrl_bv.optim.TAdam` options.
+        seed: seed of the batch order. Defaults to ``0``.
+        drop_last: drop an incomplete last mini-batch. Defaults to ``False``.
+        val_statistics: also log the validation NLL mean/worst.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.meta import FixedAlphaTrainer
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import MeanNLLLoss
+        >>> def transitions(n):
+        ...     obs = torch.randn(n, 2)
+        ...     return TensorDict(observation=obs, action=torch.zeros(n, 1),
+        ...                       next=TensorDict(observation=obs, batch_size=[n]),
+        ...                       batch_size=[n])
+        >>> train = transitions(128)
+        >>> model = GaussianWorldModel(2, 1, hidden_sizes=(8,)).fit_normalizer(train)
+        >>> trainer = FixedAlphaTrainer(MeanNLLLoss(model), lr=1e-3)
+        >>> stats = trainer.train_epoch(train, transitions(32))
+        >>> stats["alpha_mean"], stats["epoch"]
+        (0.0, 0.0)
+    """
+
+    def __init__(
+        self,
+        loss_module: LossModule,
+        meta_objective: Callable[[nn.Module, TensorDictBase], float] | None = None,
+        *,
+        lr: float = 1e-4,
+        batch_size: int = 64,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        seed: int = 0,
+        drop_last: bool = False,
+        val_statistics: bool = True,
+    ) -> None:
+        super().__init__(
+            loss_module,
+            meta_objective,
+            batch_size=batch_size,
+            lr=lr,
+            optimizer_kwargs=optimizer_kwargs,
+            seed=seed,
+            drop_last=drop_last,
+            val_statistics=val_statistics,
+        )
+        self.optimizer = TAdam(self.world_model.parameters(), lr=self.lr, **self.optimizer_kwargs)
+
+    def _train_epoch(
+        self, train_data: TensorDictBase, val_data: TensorDictBase | None
+    ) -> dict[str, float]:
+        model, loss = self.world_model, self.loss_module
+        finite = mean_sum = worst_sum = None
+        batches = self.epoch_batches(train_data)
+        for batch in batches:
+            nll = -model.agent_log_prob(batch)
+            mask = model.agent_mask(batch)
+            objective = loss.objective(nll, mask)
+            objective.backward()
+            self.optimizer.step()
+            self.optimizer.zero_grad()
+            mean, worst = column_stats(nll, mask)
+            ok = torch.isfinite(objective)
+            finite = ok if finite is None else finite & ok
+            mean_sum = mean if mean_sum is None else mean_sum + mean
+            worst_sum = worst if worst_sum is None else worst_sum + worst
+        if not bool(finite):
+            raise MetaOptimizationError(
+                f"epoch {self.epoch}: the training loss became NaN/inf; lower lr or check the "
+                "data for NaN/inf"
+            )
+        stats = {
+            LOG_KEYS.mean("alpha"): _coefficient(loss, "alpha"),
+            LOG_KEYS.train_nll_mean: float(mean_sum.mean() / len(batches)),
+            LOG_KEYS.train_nll_worst: float(worst_sum.mean() / len(batches)),
+            LOG_KEYS.val_meta: self._meta(val_data),
+        }
+        if hasattr(loss, "beta"):
+            stats[LOG_KEYS.mean("beta")] = _coefficient(loss, "beta")
+        stats.update(self._validation_statistics(val_data))
+        return stats
+
+    def state_dict(self) -> dict[str, Any]:
+        """Model, optimiser, RNG and epoch (``torch.load(weights_only=True)``-safe)."""
+        state = self._base_state()
+        state.update(
+            world_model=self.world_model.state_dict(), optimizer=self.optimizer.state_dict()
+        )
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restores a :meth:`state_dict` in place."""
+        self.world_model.load_state_dict(state_dict["world_model"])
+        self.optimizer.load_state_dict(state_dict["optimizer"])
+        self._load_base_state(state_dict)

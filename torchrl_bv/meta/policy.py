@@ -1,0 +1,221 @@
+"""Beta meta-policy over one or several bounded hyperparameters (e.g. the trade-off alpha)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import nn
+from torch.distributions import Beta
+from torch.nn import functional as F
+
+from torchrl_bv.optim import TAdam
+
+__all__ = ["BetaMetaPolicy"]
+
+# Samples are kept this far inside (0, 1) so that log_prob stays finite.
+_UNIT_EPS = 1e-6
+
+
+def _inverse_softplus(x: torch.Tensor) -> torch.Tensor:
+    return x + torch.log(-torch.expm1(-x))
+
+
+class BetaMetaPolicy(nn.Module):
+    r"""Independent Beta distributions over bounded hyperparameters, from a stateless network.
+
+    For every hyperparameter ``i`` with range ``[low_i, high_i]`` the policy is
+    ``value_i = low_i + (high_i - low_i) * u_i`` with ``u_i ~ Beta(a_i, b_i)``. The
+    concentrations come from a network with one hidden layer (``hidden_size`` ReLU units)
+    whose input is a *learned constant* vector (the meta-policy has no state), and are
+    kept ``>= min_concentration`` (``a = min_concentration + softplus(raw)``); the default
+    ``1`` keeps every Beta unimodal. At construction the output bias is set so that the
+    policy mean equals ``init_mean`` exactly, with total concentration
+    ``init_concentration`` (``a + b``), whatever the random hidden weights.
+
+    :meth:`log_prob` sums the independent log-densities (in the hyperparameters' own
+    ranges), so a REINFORCE update of several hyperparameters is still one scalar
+    objective.
+
+    Args:
+        ranges: hyperparameter name -> ``(low, high)`` with ``low < high``, both finite.
+            Defaults to ``{"alpha": (0.0, 1.0)}``.
+
+    Keyword Args:
+        init_mean: initial mean, in the hyperparameter's range; one float for all or a
+            mapping name -> float. Defaults to the middle of each range.
+        init_concentration: initial ``a + b`` of each Beta; must leave both
+            ``a, b > min_concentration``. Defaults to ``None``: ``4 * min_concentration``
+            (``Beta(2, 2)`` for a centred mean), raised to ``2 * min_concentration / u``
+            for a mean at unit position ``u`` closer than ``1/2`` to a bound (so the
+            smaller concentration starts at ``2 * min_concentration``).
+        min_concentration: lower bound of each concentration (``>= 0``). Defaults to ``1.0``.
+        hidden_size: width of the hidden layer. Defaults to ``100``.
+        input_size: size of the learned constant input. Defaults to ``1``.
+
+    Examples:
+        >>> import torch
+        >>> _ = torch.manual_seed(0)
+        >>> policy = BetaMetaPolicy({"alpha": (0.0, 1.0)}, init_mean=0.3)
+        >>> policy.mean()
+        tensor([0.3000], grad_fn=<AddBackward0>)
+        >>> alpha = policy.sample(generator=torch.Generator().manual_seed(0))
+        >>> bool(0.0 < alpha.item() < 1.0)
+        True
+        >>> policy.log_prob(alpha).shape  # one scalar for all hyperparameters
+        torch.Size([])
+
+        Two hyperparameters, each with its own range:
+
+        >>> policy = BetaMetaPolicy({"alpha": (0.0, 1.0), "beta": (1e-5, 1e-3)},
+        ...                         init_mean={"alpha": 0.5, "beta": 1e-4})
+        >>> round(policy.as_dict(policy.mean())["beta"], 8)
+        0.0001
+    """
+
+    def __init__(
+        self,
+        ranges: Mapping[str, Sequence[float]] | None = None,
+        *,
+        init_mean: float | Mapping[str, float] | None = None,
+        init_concentration: float | None = None,
+        min_concentration: float = 1.0,
+        hidden_size: int = 100,
+        input_size: int = 1,
+    ) -> None:
+        ranges = {"alpha": (0.0, 1.0)} if ranges is None else ranges
+        if not isinstance(ranges, Mapping) or not ranges:
+            raise ValueError(
+                f"ranges must be a non-empty mapping name -> (low, high), got {ranges!r}"
+            )
+        lows, highs = [], []
+        for name, bounds in ranges.items():
+            if not isinstance(name, str) or len(tuple(bounds)) != 2:
+                raise ValueError(f"ranges[{name!r}] must be a pair (low, high), got {bounds!r}")
+            low, high = (float(b) for b in bounds)
+            if not (math.isfinite(low) and math.isfinite(high) and low < high):
+                raise ValueError(f"ranges[{name!r}] must be finite with low < high, got {bounds!r}")
+            lows.append(low)
+            highs.append(high)
+        for field, value in (("hidden_size", hidden_size), ("input_size", input_size)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{field} must be a positive int, got {value!r}")
+        if not (math.isfinite(min_concentration) and min_concentration >= 0.0):
+            raise ValueError(
+                f"min_concentration must be finite and >= 0, got {min_concentration!r}"
+            )
+        if init_concentration is not None and not (
+            math.isfinite(init_concentration) and init_concentration > 2 * min_concentration
+        ):
+            raise ValueError(
+                f"init_concentration must be None or finite and > 2 * min_concentration "
+                f"= {2 * min_concentration}, got {init_concentration!r}"
+            )
+        names = list(ranges)
+        if init_mean is None:
+            means = [(lo + hi) / 2 for lo, hi in zip(lows, highs)]
+        elif isinstance(init_mean, Mapping):
+            unknown = set(init_mean) - set(names)
+            if unknown:
+                raise ValueError(f"init_mean names {sorted(unknown)} are not in ranges {names}")
+            means = [
+                float(init_mean.get(n, (lo + hi) / 2)) for n, lo, hi in zip(names, lows, highs)
+            ]
+        else:
+            means = [float(init_mean)] * len(names)
+        unit_means, totals = [], []
+        for name, mean, low, high in zip(names, means, lows, highs):
+            if not low < mean < high:
+                raise ValueError(
+                    f"init_mean for {name!r} must lie strictly inside ({low}, {high}), got {mean!r}"
+                )
+            unit = (mean - low) / (high - low)
+            side = min(unit, 1 - unit)
+            total = init_concentration
+            if total is None:
+                total = max(4.0 * min_concentration, 2.0 * min_concentration / side, 1e-3)
+            elif side * total <= min_concentration:
+                raise ValueError(
+                    f"init_mean for {name!r} ({mean!r}) needs init_concentration > "
+                    f"{min_concentration / side:.4g} so that both "
+                    f"concentrations exceed min_concentration={min_concentration}"
+                )
+            unit_means.append(unit)
+            totals.append(total)
+        super().__init__()
+        self.names = names
+        self.min_concentration = float(min_concentration)
+        self.register_buffer("low", torch.tensor(lows))
+        self.register_buffer("high", torch.tensor(highs))
+        self.constant_input = nn.Parameter(torch.ones(input_size))
+        self.net = nn.Sequential(
+            nn.Linear(input_size, hidden_size), nn.ReLU(), nn.Linear(hidden_size, 2 * len(names))
+        )
+        with torch.no_grad():
+            unit = torch.tensor(unit_means)
+            target = (torch.stack([unit, 1 - unit], -1) * torch.tensor(totals)[:, None]).reshape(-1)
+            raw_target = _inverse_softplus(target - self.min_concentration)
+            head = self.net[-1]
+            hidden = self.net[:-1](self.constant_input)
+            head.bias.copy_(raw_target - head.weight @ hidden)
+
+    @property
+    def num_hyperparameters(self) -> int:
+        """Number of independent hyperparameters."""
+        return len(self.names)
+
+    def concentrations(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Concentrations ``(a, b)`` of the Betas, each of shape ``[n]``."""
+        raw = self.net(self.constant_input).view(-1, 2)
+        conc = self.min_concentration + F.softplus(raw)
+        return conc[:, 0], conc[:, 1]
+
+    def distribution(self) -> Beta:
+        """The Beta distributions over the unit interval (batch shape ``[n]``)."""
+        return Beta(*self.concentrations())
+
+    def _to_unit(self, value: torch.Tensor) -> torch.Tensor:
+        unit = (value - self.low) / (self.high - self.low)
+        return unit.clamp(_UNIT_EPS, 1 - _UNIT_EPS)
+
+    def _from_unit(self, unit: torch.Tensor) -> torch.Tensor:
+        return self.low + (self.high - self.low) * unit
+
+    def mean(self) -> torch.Tensor:
+        """Mean of every hyperparameter in its own range, shape ``[n]`` (differentiable)."""
+        a, b = self.concentrations()
+        return self._from_unit(a / (a + b))
+
+    @torch.no_grad()
+    def sample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draws one value of every hyperparameter (shape ``[n]``, no gradient).
+
+        Args:
+            generator: random generator for reproducible draws; the global one if ``None``.
+        """
+        a, b = self.concentrations()
+        unit = torch._sample_dirichlet(torch.stack([a, b], -1), generator=generator)[:, 0]
+        return self._from_unit(unit.clamp(_UNIT_EPS, 1 - _UNIT_EPS))
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        """Joint log-density of ``value`` (shape ``[n]``), in the hyperparameters' ranges.
+
+        The density of ``low + (high - low) u`` is ``Beta(u) / (high - low)``.
+        """
+        value = torch.as_tensor(value, dtype=self.low.dtype, device=self.low.device)
+        unit = self._to_unit(value.detach())
+        log_density = self.distribution().log_prob(unit) - torch.log(self.high - self.low)
+        return log_density.sum(-1)
+
+    def entropy(self) -> torch.Tensor:
+        """Joint differential entropy in the hyperparameters' ranges (a scalar)."""
+        return (self.distribution().entropy() + torch.log(self.high - self.low)).sum(-1)
+
+    def as_dict(self, value: torch.Tensor) -> dict[str, float]:
+        """Name -> float for a ``[n]`` vector of hyperparameter values (for logging)."""
+        return dict(zip(self.names, value.detach().cpu().tolist()))
+
+    def make_optimizer(self, lr: float = 1e-4, **kwargs) -> TAdam:
+        """The reference optimiser of the meta-policy: t-Adam, ``lr=1e-4`` by default."""
+        return TAdam(self.parameters(), lr=lr, **kwargs)
