@@ -231,9 +231,14 @@ def test_refuses_existing_output_before_collecting(tmp_path, monkeypatch):
     (out / "keep.txt").write_text("x")
     with pytest.raises(DatasetExistsError, match="taken: already exists"):
         collect_predator_prey(out, size=25, progress=False)
+    # overwrite replaces datasets (or empty directories) only, never other files
+    with pytest.raises(DatasetExistsError, match="taken: is a non-empty directory without"):
+        collect_predator_prey(out, size=25, progress=False, overwrite=True)
     assert (out / "keep.txt").read_text() == "x"
+    (out / "keep.txt").unlink()
     collect_predator_prey(out, size=25, progress=False, overwrite=True)
-    assert not (out / "keep.txt").exists() and len(load_dataset(out)) == 25
+    collect_predator_prey(out, size=50, progress=False, overwrite=True)
+    assert len(load_dataset(out)) == 50
 
 
 def test_bad_requests(tmp_path):

@@ -75,6 +75,13 @@ def test_by_episode_errors(data):
     # few episodes: each non-empty split still gets one
     small = split_by_episode(example_transitions(episode_length=[50, 5, 5]), seed=0)
     assert [len(_episodes(s)) for s in small] == [1, 1, 1]
+    # ... also when the nearest boundary for train is the very end (no test split)
+    lengths = [5, 5, 100]
+    data = example_transitions(episode_length=lengths)
+    for seed in range(6):
+        train, val, test = split_by_episode(data, fractions=(0.9, 0.1, 0.0), seed=seed)
+        assert len(_episodes(train)) >= 1 and len(_episodes(val)) >= 1 and len(test) == 0
+        assert len(train) + len(val) == 110
 
 
 def test_random_split(data):

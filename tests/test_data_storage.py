@@ -222,6 +222,23 @@ def test_overwrite_replaces(dataset):
     assert sorted(os.listdir(path.parent)) == ["ds"]
 
 
+def test_overwrite_refuses_what_is_not_a_dataset(tmp_path):
+    data = example_transitions()
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "thesis.tex").write_text("x")
+    with pytest.raises(DatasetExistsError, match="notes: is a non-empty directory without"):
+        save_dataset(data, tmp_path / "notes", metadata=_meta(), overwrite=True)
+    assert (tmp_path / "notes" / "thesis.tex").read_text() == "x"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(DatasetExistsError, match="file: exists and is not a directory"):
+        save_dataset(data, tmp_path / "file", metadata=_meta(), overwrite=True)
+    (tmp_path / "empty").mkdir()
+    assert (
+        len(load_dataset(save_dataset(data, tmp_path / "empty", metadata=_meta(), overwrite=True)))
+        == 10
+    )
+
+
 def test_interrupted_write_leaves_no_valid_directory(tmp_path, dataset, monkeypatch):
     path, data = dataset
 

@@ -12,7 +12,16 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_SUBPACKAGES = ("data", "meta", "modules", "objectives", "optim", "trainers")
+_SUBPACKAGES = (
+    "data",
+    "experiment",
+    "meta",
+    "modules",
+    "objectives",
+    "optim",
+    "report",
+    "trainers",
+)
 
 __all__ = ["__version__", *_SUBPACKAGES]
 

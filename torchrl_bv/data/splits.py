@@ -86,17 +86,14 @@ def split_by_episode(
     gen = torch.Generator().manual_seed(seed)
     order = torch.randperm(ids.numel(), generator=gen)
     bounds = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(lengths[order], 0)])
-    n = int(bounds[-1])
+    n, num_episodes = int(bounds[-1]), ids.numel()
+    has_train, has_val, has_test = (int(f > 0) for f in fracs)
+    # each cut is the nearest boundary, clamped so that every split with a non-zero
+    # fraction keeps at least one episode (possible since num_episodes >= wanted)
     cut1 = int(torch.argmin((bounds - fracs[0] * n).abs()))
+    cut1 = min(max(cut1, has_train), num_episodes - has_val - has_test)
     cut2 = cut1 + int(torch.argmin((bounds[cut1:] - (fracs[0] + fracs[1]) * n).abs()))
-    # a non-zero fraction gets at least one episode when the others can spare it
-    if fracs[0] > 0 and cut1 == 0:
-        cut1 = 1
-    if fracs[1] > 0 and cut2 <= cut1:
-        cut2 = cut1 + 1
-    if fracs[2] > 0 and cut2 >= ids.numel():
-        cut2 = ids.numel() - 1
-        cut1 = min(cut1, cut2 - 1) if fracs[1] > 0 else min(cut1, cut2)
+    cut2 = min(max(cut2, cut1 + has_val), num_episodes - has_test)
     split_of_episode = torch.empty(ids.numel(), dtype=torch.int64)
     split_of_episode[order[:cut1]] = 0
     split_of_episode[order[cut1:cut2]] = 1

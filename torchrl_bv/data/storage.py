@@ -344,15 +344,26 @@ def validate_transitions(
 def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> Path:
     """Refuse an existing output path unless ``overwrite`` (called before collecting).
 
+    ``overwrite`` only ever replaces an empty directory or a dataset directory (one with a
+    ``metadata.json``): a mistyped ``--out`` pointing at a directory of other files must
+    not delete them.
+
     Raises:
-        DatasetExistsError: ``path`` exists and ``overwrite`` is false, or it is a file.
+        DatasetExistsError: ``path`` exists and ``overwrite`` is false, or it is a file, a
+            symbolic link or a non-empty directory that is not a dataset.
     """
     path = Path(path)
     if path.exists() or path.is_symlink():
         if not overwrite:
             raise DatasetExistsError(path, "already exists (pass overwrite=True to replace it)")
-        if not path.is_dir():
+        if path.is_symlink() or not path.is_dir():
             raise DatasetExistsError(path, "exists and is not a directory; refusing to replace it")
+        if not (path / METADATA_FILE).is_file() and any(path.iterdir()):
+            raise DatasetExistsError(
+                path,
+                f"is a non-empty directory without {METADATA_FILE} (not a dataset); "
+                "refusing to replace it",
+            )
     return path
 
 

@@ -1,0 +1,130 @@
+"""Every user error through the CLI: one line on stderr, status 2, nothing left behind."""
+
+import pytest
+
+from torchrl_bv.cli import main
+
+
+def _one_line_error(status, err, *needles):
+    assert status == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (
+            ["recipe=lunar_lander/fancy"],
+            ["unknown recipe 'lunar_lander/fancy'", "lunar_lander/spmo_mo"],
+        ),
+        (["recipe=mars/mean"], ["unknown recipe 'mars/mean'"]),
+        (["meta_objective=median"], ["unknown meta_objective 'median'", "open_loop, weighted"]),
+        (
+            ["train.epoch=3"],
+            ["Could not override 'train.epoch'", "Key 'epoch' not in 'TrainConfig'"],
+        ),
+        (["nonsense=3"], ["Could not override 'nonsense'"]),
+        (["train.epochs=ten"], ["train.epochs", "'ten'", "could not be converted to Integer"]),
+        (["seed=1.5"], ["seed", "could not be converted to Integer"]),
+        (["meta_objective.w=1.5"], ["meta_objective.w: expected a number in [0, 1], got 1.5."]),
+        (["meta_objective.w=-0.1"], ["meta_objective.w: expected a number in [0, 1], got -0.1."]),
+        (
+            ["meta_objective.w=heavy"],
+            ["meta_objective.w: expected a number in [0, 1], got 'heavy'."],
+        ),
+        (
+            ["meta_objective=open_loop", "meta_objective.horizon=-1"],
+            ["meta_objective.horizon: expected an integer >= 0"],
+        ),
+        (["train.batch_size=0"], ["train.batch_size: expected an integer >= 1, got 0."]),
+        (["split.by=day"], ["split.by: expected one of episode, transition, got 'day'."]),
+    ],
+)
+def test_config_errors(cli, tmp_path, args, needles):
+    run_dir = tmp_path / "run"
+    status, _, err = cli("train", *args, f"hydra.run.dir={run_dir}")
+    _one_line_error(status, err, *needles)
+    assert not run_dir.exists()  # nothing half-written
+
+
+def test_horizon_longer_than_every_validation_episode(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        "recipe=predator_prey/spmo_mo",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        "meta_objective=open_loop",
+        "meta_objective.horizon=40",
+        f"hydra.run.dir={run_dir}",
+    )
+    _one_line_error(
+        status, err, "meta_objective.horizon=40 is longer than every validation episode", "needs 41"
+    )
+    assert not run_dir.exists()
+
+
+def test_dataset_of_the_wrong_environment(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        "recipe=lunar_lander/mean",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        f"hydra.run.dir={run_dir}",
+    )
+    line = _one_line_error(
+        status, err, str(datasets["predator_prey"]), "predator_prey", "lunar_lander"
+    )
+    assert "requested" in line
+    assert not run_dir.exists()
+
+
+def test_bad_component_is_named(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        "recipe=lunar_lander/mean",
+        "profile=smoke",
+        f"dataset.path={datasets['lunar_lander']}",
+        "model.hidden_sizes=[0]",
+        f"hydra.run.dir={run_dir}",
+    )
+    _one_line_error(
+        status, err, "model: cannot build 'torchrl_bv.modules.GaussianWorldModel'", "hidden_sizes"
+    )
+    assert not run_dir.exists()
+
+
+def test_command_and_collect_errors(cli, tmp_path, datasets):
+    status, _, err = cli("fly")
+    _one_line_error(status, err, "unknown command 'fly'")
+    status, _, err = cli("collect", "mars")
+    _one_line_error(status, err, "unknown environment 'mars'")
+    status, _, err = cli("collect", "lunar_lander", f"out={datasets['lunar_lander']}")
+    _one_line_error(status, err, "already exists")
+    status, _, err = cli("collect", "predator_prey", "operator=keyboard", f"out={tmp_path / 'x'}")
+    _one_line_error(status, err, "operator=keyboard: only lunar_lander")
+    status, _, err = cli("collect", "lunar_lander", "size=many")
+    _one_line_error(status, err, "size", "could not be converted to Integer")
+    status, _, err = cli("train", str(tmp_path / "no_run_here"))
+    _one_line_error(status, err, "not a torchrl-bv run directory")
+    assert not (tmp_path / "x").exists()
+
+
+def test_help_and_version(capsys):
+    assert main([]) == 2
+    assert "usage: torchrl-bv" in capsys.readouterr().out
+    assert main(["--help"]) == 0
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip().endswith("torchrl-bv 0.1.0")
+
+
+def test_unknown_launcher(cli):
+    status, _, err = cli("sweep", "hydra/launcher=cloud9", "seed=0,1")
+    _one_line_error(status, err, "unknown launcher 'cloud9'", "ray_local", "slurm")

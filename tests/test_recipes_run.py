@@ -1,0 +1,62 @@
+"""Every recipe trains end to end (smoke profile) and leaves a complete run directory."""
+
+import itertools
+import json
+import math
+
+import pytest
+from omegaconf import OmegaConf
+
+from torchrl_bv.report import read_scalar_csv
+
+ENVS = ("lunar_lander", "predator_prey")
+METHODS = ("mean", "worst", "idmo", "spmo", "idmo_mo", "spmo_mo")
+FIXED_ALPHA = {"mean": 0.0, "worst": 1.0, "idmo": 0.5, "spmo": 0.5}
+TEST_KEYS = ("nll_mean", "nll_worst", "open_loop_nll_h1", "open_loop_nll_h10")
+
+
+def _scalars(run_dir):
+    return {p.stem: read_scalar_csv(p) for p in (run_dir / "logs").rglob("scalars/*.csv")}
+
+
+@pytest.mark.parametrize("env,method", list(itertools.product(ENVS, METHODS)))
+def test_recipe_runs_end_to_end(cli, tmp_path, datasets, env, method):
+    run_dir = tmp_path / "run"
+    status, out, err = cli(
+        "train",
+        f"recipe={env}/{method}",
+        "profile=smoke",
+        f"dataset.path={datasets[env]}",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert status == 0, err
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    assert cfg.env == env and cfg.train.epochs == 2
+    scalars = _scalars(run_dir)
+    for name in (
+        "alpha_mean",
+        "train_nll_mean",
+        "train_nll_worst",
+        "val_meta",
+        "val_nll_mean",
+        "val_nll_worst",
+    ):
+        assert sorted(scalars[name]) == [0, 1], name
+        assert all(math.isfinite(v) for v in scalars[name].values()), name
+    for epoch in (0, 1):
+        assert scalars["train_nll_worst"][epoch] >= scalars["train_nll_mean"][epoch]
+        assert scalars["val_nll_worst"][epoch] >= scalars["val_nll_mean"][epoch]
+    if method.endswith("_mo"):
+        assert all(0.0 < a < 1.0 for a in scalars["alpha_sample"].values())
+        assert set(scalars["winner_sample"].values()) <= {0.0, 1.0}
+    else:
+        assert "alpha_sample" not in scalars
+        assert set(scalars["alpha_mean"].values()) == {FIXED_ALPHA[method]}
+    assert any((run_dir / "checkpoints").iterdir())
+    results = json.loads((run_dir / "results.json").read_text())
+    assert sorted(results["test"]) == sorted(TEST_KEYS)
+    assert all(math.isfinite(results["test"][k]) for k in TEST_KEYS)
+    assert results["test"]["nll_worst"] >= results["test"]["nll_mean"]
+    assert sum(results["split_sizes"].values()) == len(
+        __import__("torchrl_bv.data", fromlist=["x"]).load_dataset(datasets[env])
+    )

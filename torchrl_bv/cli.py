@@ -1,0 +1,346 @@
+r"""``torchrl-bv``: collect datasets, train, sweep and report, configured by Hydra recipes.
+
+Every sub-command except ``report`` takes Hydra overrides (``key=value``), the same style
+everywhere::
+
+    torchrl-bv collect lunar_lander out=data/ll size=5000 seed=1 operator=keyboard
+    torchrl-bv train recipe=lunar_lander/spmo_mo meta_objective=open_loop \
+        meta_objective.horizon=10 seed=3
+    torchrl-bv train profile=quick                      # the README's few-minute run
+    torchrl-bv train recipe=lunar_lander/spmo_mo seed=3 resume=true   # continue a killed run
+    torchrl-bv train runs/lunar_lander/spmo_mo/seed=3   # the same, from the run directory
+    torchrl-bv sweep study=lunar_lander_weighted        # a preset grid of the reference study
+    torchrl-bv sweep recipe=lunar_lander/mean,lunar_lander/spmo_mo seed=0,1 hydra/launcher=ray_local
+    torchrl-bv report sweeps/lunar_lander_weighted
+
+``train --cfg job`` prints the composed configuration, ``train --help`` lists the config
+groups (Hydra's own flags). User errors end with one line on stderr and exit status 2
+(``HYDRA_FULL_ERROR=1`` shows the traceback instead); ``python -m torchrl_bv`` is the same
+program.
+
+Examples:
+    >>> main(["--version"])
+    torchrl-bv 0.1.0
+    0
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main"]
+
+PROG = "torchrl-bv"
+COMMANDS = ("collect", "train", "sweep", "report")
+USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
+
+  collect ENV [key=value ...]   collect a dataset (ENV: lunar_lander | predator_prey)
+  train [RUN_DIR] [key=value ...]
+                                train one model (RUN_DIR: continue that run)
+  sweep [key=a,b ...]           Hydra multirun over the given grid (resumable)
+  report DIR [--out OUT]        figures and tables of a run or sweep directory
+
+Run `{PROG} COMMAND --help` for the options of a command (Hydra's help for
+collect/train/sweep: config groups and their choices).
+"""
+ENV_CHOICES = ("lunar_lander", "predator_prey")
+USER_ERROR_STATUS = 2
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """Exception classes that are the user's doing (printed as one line)."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from torchrl_bv.experiment.errors import ExperimentError
+
+    types: list[type[BaseException]] = [ExperimentError, HydraException, OmegaConfBaseException]
+    with contextlib.suppress(ImportError, AttributeError):
+        from torchrl_bv.data import DatasetError
+
+        types.append(DatasetError)
+    with contextlib.suppress(ImportError, AttributeError):
+        from torchrl_bv.trainers import CheckpointError
+
+        types.append(CheckpointError)
+    with contextlib.suppress(ImportError, AttributeError):
+        from torchrl_bv.meta import MetaOptimizationError
+
+        types.append(MetaOptimizationError)
+    return tuple(types)
+
+
+def _group_options(config_path: str) -> list[str]:
+    """The choices of the config group of ``config_path`` (e.g. ``recipe/lunar_lander/foo``)."""
+    from torchrl_bv.recipes import RECIPES_DIR
+
+    group = config_path.split("/", 1)[0]
+    root = RECIPES_DIR / group
+    if not root.is_dir():
+        return []
+    return sorted(str(p.relative_to(root).with_suffix("")) for p in root.rglob("*.yaml"))
+
+
+_LAUNCHER_PLUGINS = {
+    "ray": "pip install 'torchrl_bv[ray]'",
+    "submitit_slurm": "pip install 'torchrl_bv[slurm]'",
+    "joblib": "pip install hydra-joblib-launcher",
+}
+_NOISE = ("object_type=", "reference_type=", "Set the environment variable", "provider=")
+
+
+def _one_line(err: BaseException) -> str:
+    """Hydra and OmegaConf messages span lines; keep their content on one line."""
+    from hydra.errors import MissingConfigException
+
+    if isinstance(err, MissingConfigException) and err.missing_cfg_file:
+        missing = err.missing_cfg_file
+        if missing.startswith("hydra/launcher/"):
+            name = missing.rsplit("/", 1)[-1]
+            if name in _LAUNCHER_PLUGINS:
+                return (
+                    f"launcher {name!r} is not installed: {_LAUNCHER_PLUGINS[name]} "
+                    "(hydra/launcher=local, ray_local, ray and slurm need a Hydra plugin)."
+                )
+            return (
+                f"unknown launcher {name!r}; available: local, ray_local, ray, slurm "
+                "(and those of other installed Hydra launcher plugins)."
+            )
+        options = _group_options(missing)
+        group, _, name = missing.partition("/")
+        if options:
+            return f"unknown {group} {name!r}; available: {', '.join(options)}."
+    parts: list[str] = []
+    seen: set[str] = set()
+    chain: list[BaseException] = [err]
+    if err.__cause__ is not None and type(err.__cause__).__module__.startswith(
+        ("omegaconf", "hydra")
+    ):
+        chain.append(err.__cause__)
+    for e in chain:
+        for line in str(e).split("\nConfig search path:")[0].splitlines():
+            line = line.strip()
+            if not line or line.startswith(_NOISE):
+                continue
+            if line not in seen:
+                seen.add(line)
+                parts.append(line)
+    return " ".join(parts) if parts else type(err).__name__
+
+
+@contextlib.contextmanager
+def _patched_argv_env(argv: list[str]) -> Iterator[None]:
+    """Hydra reads ``sys.argv``; ``HYDRA_FULL_ERROR`` makes it raise so we format errors."""
+    old_argv, old_env = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
+    sys.argv = argv
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        yield
+    finally:
+        sys.argv = old_argv
+        if old_env is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = old_env
+
+
+class _UserAbort(BaseException):
+    """Carries a user error of a single run past Hydra's ``run_job`` (which catches Exception).
+
+    Hydra would otherwise print "Error executing job with overrides: ..." before our line.
+    """
+
+    def __init__(self, error: BaseException) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
+def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    try:
+        return task(cfg)
+    except _user_error_types() as err:
+        if HydraConfig.get().mode == RunMode.RUN:
+            raise _UserAbort(err) from err
+        raise
+
+
+def _train_task(cfg: Any) -> Any:
+    from torchrl_bv.experiment.train import train_task
+
+    return _guard(train_task, cfg)
+
+
+def _collect_task(cfg: Any) -> Any:
+    from torchrl_bv.experiment.collect import collect_task
+
+    return _guard(collect_task, cfg)
+
+
+def _run_hydra(
+    command: str, config_name: str, task: Callable[[Any], Any], args: Sequence[str]
+) -> int:
+    import hydra
+
+    from torchrl_bv.experiment.rundir import register_resolvers
+    from torchrl_bv.experiment.schema import register_schemas
+    from torchrl_bv.recipes import SEARCH_PATH
+
+    register_schemas()
+    register_resolvers()
+    entry = hydra.main(config_path=SEARCH_PATH, config_name=config_name, version_base="1.3")(task)
+    with _patched_argv_env([f"{PROG} {command}", *args]):
+        entry()
+    return 0
+
+
+def has_module(name: str) -> bool:
+    """Whether ``name`` is importable (False also when a parent package is missing).
+
+    Examples:
+        >>> has_module("hydra"), has_module("no_such_package.sub")
+        (True, False)
+    """
+    from importlib.util import find_spec
+
+    try:
+        return find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _train_args(args: list[str]) -> list[str]:
+    """``train RUN_DIR [overrides]``: re-run that directory's overrides with ``resume=true``."""
+    if not args or "=" in args[0] or args[0].startswith("-"):
+        return args
+    from omegaconf import OmegaConf
+
+    from torchrl_bv.experiment.errors import RunDirectoryError
+
+    run_dir = Path(args[0])
+    overrides_file = run_dir / ".hydra" / "overrides.yaml"
+    if not overrides_file.is_file():
+        raise RunDirectoryError(
+            f"{run_dir}: not a torchrl-bv run directory (no .hydra/overrides.yaml); "
+            "arguments of `train` are key=value overrides or a run directory."
+        )
+    saved = [str(o) for o in OmegaConf.load(overrides_file)]
+    saved = [o for o in saved if not o.split("=", 1)[0].lstrip("+~").startswith("resume")]
+    return [*saved, "resume=true", f"hydra.run.dir={run_dir.resolve()}", *args[1:]]
+
+
+def _sweep_args(args: list[str]) -> list[str]:
+    """Multirun with local parallel processes unless a launcher is named; resume by default."""
+    inspect = ("--cfg", "-c", "--info", "-i", "--help", "-h", "--hydra-help", "--shell-completion")
+    extra = [] if any(a in inspect for a in args) else ["--multirun"]
+    named = any(a.split("=", 1)[0].lstrip("+") == "hydra/launcher" for a in args)
+    if not named and has_module("hydra_plugins.hydra_joblib_launcher"):
+        extra.append("hydra/launcher=local")
+    if not any(a.split("=", 1)[0] == "resume" for a in args):
+        extra.append("resume=true")
+    return [*extra, *args]
+
+
+def _collect_args(args: list[str]) -> list[str]:
+    """``collect ENV ...``: the positional environment is shorthand for ``env=ENV``."""
+    if args and "=" not in args[0] and not args[0].startswith("-"):
+        from torchrl_bv.experiment.errors import ConfigError
+
+        if args[0] not in ENV_CHOICES:
+            raise ConfigError(
+                f"unknown environment {args[0]!r}; expected one of {', '.join(ENV_CHOICES)}."
+            )
+        return [f"env={args[0]}", *args[1:]]
+    return args
+
+
+def _report(args: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog=f"{PROG} report",
+        description="PNG figures and a Markdown table (report.md) of a run or sweep directory.",
+    )
+    parser.add_argument("directory", help="a run directory or a sweep directory")
+    parser.add_argument("--out", default=None, help="output directory (default: DIRECTORY/report)")
+    parser.add_argument(
+        "--last-epochs",
+        type=int,
+        default=5,
+        help="final epochs summarised by the box plots and tables (default: 5)",
+    )
+    ns = parser.parse_args(args)
+    from torchrl_bv.report import make_report
+
+    out = make_report(ns.directory, out_dir=ns.out, last_epochs=ns.last_epochs)
+    print(f"report written to {out / 'report.md'}")
+    return 0
+
+
+def _dispatch(argv: list[str]) -> int:
+    command, args = argv[0], argv[1:]
+    if command == "train":
+        return _run_hydra("train", "train", _train_task, _train_args(args))
+    if command == "sweep":
+        return _run_hydra("sweep", "train", _train_task, _sweep_args(args))
+    if command == "collect":
+        return _run_hydra("collect", "collect", _collect_task, _collect_args(args))
+    return _report(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``torchrl-bv``; returns the exit status.
+
+    Args:
+        argv (sequence of str, optional): the arguments after the program name; defaults to
+            ``sys.argv[1:]``.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE, end="")
+        return 0 if argv else USER_ERROR_STATUS
+    if argv[0] == "--version":
+        from torchrl_bv import __version__
+
+        print(f"{PROG} {__version__}")
+        return 0
+    if argv[0] not in COMMANDS:
+        print(
+            f"{PROG}: error: unknown command {argv[0]!r}; expected one of {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
+        return USER_ERROR_STATUS
+    user_errors = _user_error_types()
+    debug = os.environ.get("HYDRA_FULL_ERROR") == "1"  # the user asked for tracebacks
+    try:
+        return _dispatch(argv)
+    except _UserAbort as abort:
+        if debug:
+            raise abort.error from None
+        print(f"{PROG} {argv[0]}: error: {_one_line(abort.error)}", file=sys.stderr)
+        return USER_ERROR_STATUS
+    except user_errors as err:
+        if debug:
+            raise
+        print(f"{PROG} {argv[0]}: error: {_one_line(err)}", file=sys.stderr)
+        return USER_ERROR_STATUS
+    except KeyboardInterrupt:
+        print(
+            f"{PROG} {argv[0]}: interrupted; finished epochs are checkpointed, "
+            "continue with resume=true",
+            file=sys.stderr,
+        )
+        return 130
+    except SystemExit as exc:  # argparse and Hydra's own flag errors
+        return exc.code if isinstance(exc.code, int) else USER_ERROR_STATUS
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Checks of the configuration and construction of the components from their ``_target_``.
+
+Everything user-facing fails here, before data are collected or a model trains, with a
+:class:`~torchrl_bv.experiment.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import logging
+import numbers
+from typing import Any
+
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_bv.experiment.errors import ConfigError
+
+__all__ = ["ENVS", "build", "check_horizon", "validate_config"]
+
+ENVS = ("lunar_lander", "predator_prey")
+SPLITS = ("episode", "transition")
+
+log = logging.getLogger(__name__)
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def _is_real(x: Any) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def _int_at_least(cfg: DictConfig, key: str, low: int) -> None:
+    value = OmegaConf.select(cfg, key)
+    if not _is_int(value) or value < low:
+        raise ConfigError(f"{key}: expected an integer >= {low}, got {value!r}.")
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Range and choice checks that the typed schema cannot express.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.create({"env": "lunar_lander", "meta_objective": {"w": 1.5}})
+        >>> validate_config(cfg)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        torchrl_bv.experiment.errors.ConfigError: meta_objective.w: expected a number in [0, 1], ...
+    """
+    if cfg.get("env") not in ENVS:
+        raise ConfigError(f"env: expected one of {', '.join(ENVS)}, got {cfg.get('env')!r}.")
+    mo = cfg.get("meta_objective") or {}
+    if "w" in mo and (not _is_real(mo.w) or not 0.0 <= float(mo.w) <= 1.0):
+        raise ConfigError(f"meta_objective.w: expected a number in [0, 1], got {mo.w!r}.")
+    if "horizon" in mo:
+        _int_at_least(cfg, "meta_objective.horizon", 0)
+    if "num_sequences" in mo and mo.num_sequences is not None:
+        _int_at_least(cfg, "meta_objective.num_sequences", 1)
+    if "split" in cfg and cfg.split.by not in SPLITS:
+        raise ConfigError(f"split.by: expected one of {', '.join(SPLITS)}, got {cfg.split.by!r}.")
+    if "train" in cfg:
+        for key in ("train.epochs", "train.batch_size", "train.checkpoint_every"):
+            _int_at_least(cfg, key, 1)
+    if "eval" in cfg:
+        _int_at_least(cfg, "eval.num_sequences", 1)
+        for h in cfg.eval.horizons:
+            if not _is_int(h) or h < 0:
+                raise ConfigError(
+                    f"eval.horizons: expected integers >= 0, got {list(cfg.eval.horizons)}."
+                )
+    if "dataset" in cfg:
+        _int_at_least(cfg, "dataset.size", 1)
+
+
+def check_horizon(cfg: DictConfig, validation: Any) -> None:
+    """The open-loop meta-objective needs a validation episode of ``horizon + 1`` transitions.
+
+    ``meta_objective.num_sequences`` is lowered (with a warning) to the number of distinct
+    validation windows when it asks for more.
+    """
+    mo = cfg.get("meta_objective") or {}
+    if "horizon" not in mo:
+        return
+    import torch
+
+    from torchrl_bv.data.keys import KEYS
+    from torchrl_bv.data.windows import window_starts
+
+    horizon = int(mo.horizon)
+    available = int(window_starts(validation, horizon=horizon).numel())
+    if available == 0:
+        episode = validation.get(KEYS.episode)
+        longest = int(torch.unique(episode, return_counts=True)[1].max()) if len(episode) else 0
+        raise ConfigError(
+            f"meta_objective.horizon={horizon} is longer than every validation episode "
+            f"(needs {horizon + 1} consecutive transitions, the longest has {longest})."
+        )
+    wanted = mo.get("num_sequences")
+    if wanted is not None and wanted > available:
+        log.warning(
+            "meta_objective.num_sequences=%d exceeds the %d distinct validation windows for "
+            "horizon=%d: using %d",
+            wanted,
+            available,
+            horizon,
+            available,
+        )
+        mo.num_sequences = available
+
+
+def build(name: str, node: Any, *args: Any, **kwargs: Any) -> Any:
+    """``hydra.utils.instantiate(node, *args, **kwargs)`` with errors naming the config key.
+
+    Examples:
+        >>> import torch
+        >>> node = {"_target_": "torch.optim.SGD", "_partial_": True, "lr": 0.1}
+        >>> make_opt = build("optimizer", node)
+        >>> make_opt([torch.nn.Parameter(torch.zeros(1))]).defaults["lr"]
+        0.1
+        >>> build("model", {"_target_": "torchrl_bv.modules.NoSuchModel"})  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        torchrl_bv.experiment.errors.ConfigError: model: cannot build '...NoSuchModel' (...)
+    """
+    target = node.get("_target_") if hasattr(node, "get") else None
+    if not target:
+        raise ConfigError(f"{name}: expected a node with a _target_, got {node!r}.")
+    try:
+        return instantiate(node, *args, **kwargs)
+    except InstantiationException as err:
+        cause = err.__cause__
+        detail = f"{type(cause).__name__}: {cause}" if cause is not None else str(err)
+        detail = " ".join(detail.split())
+        raise ConfigError(f"{name}: cannot build {target!r} ({detail})") from None

@@ -1,0 +1,49 @@
+"""The ``torchrl-bv collect`` task: one dataset directory, written atomically."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_bv.experiment.build import validate_config
+from torchrl_bv.experiment.dataset import collect_dataset, dataset_path
+from torchrl_bv.experiment.errors import ConfigError
+
+__all__ = ["OPERATORS", "collect_task"]
+
+log = logging.getLogger(__name__)
+
+OPERATORS = ("scripted", "keyboard")
+
+
+def collect_task(cfg: DictConfig) -> Path:
+    """Collects the dataset described by ``cfg`` and returns its directory."""
+    if cfg.size is not None:
+        cfg.dataset.size = cfg.size
+    if cfg.seed is not None:
+        cfg.dataset.seed = cfg.seed
+    validate_config(cfg)
+    if cfg.operator not in OPERATORS:
+        raise ConfigError(
+            f"operator: expected one of {', '.join(OPERATORS)}, got {cfg.operator!r}."
+        )
+    if cfg.operator == "keyboard" and cfg.env != "lunar_lander":
+        raise ConfigError(f"operator=keyboard: only lunar_lander is flown by hand, not {cfg.env}.")
+    out = Path(cfg.out).expanduser() if cfg.out is not None else dataset_path(cfg)
+    node = cfg.dataset.operator if cfg.operator == "scripted" else cfg.dataset.keyboard
+    params = OmegaConf.to_container(node, resolve=True) or {}
+    path = collect_dataset(
+        cfg.env,
+        out,
+        size=int(cfg.dataset.size),
+        seed=int(cfg.dataset.seed),
+        operator=cfg.operator,
+        operator_params=params,
+        num_envs=int(cfg.dataset.num_envs),
+        overwrite=bool(cfg.overwrite),
+        progress=bool(cfg.progress),
+    )
+    print(f"dataset written to {path}")
+    return path

@@ -1,0 +1,136 @@
+"""The dataset of a run: found in the cache (or at ``dataset.path``), else collected first."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["collect_dataset", "dataset_path", "prepare_dataset"]
+
+log = logging.getLogger(__name__)
+
+
+def dataset_path(cfg: DictConfig) -> Path:
+    """``dataset.path``, or the cache entry named after every collection setting.
+
+    The cache name holds the environment, the size, the seed and a hash of the operator's
+    parameters, so changing any of them collects a new dataset instead of reusing a
+    different one.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.create({"env": "lunar_lander", "dataset": {
+        ...     "path": None, "cache_dir": "/cache", "size": 500, "seed": 1, "num_envs": 16,
+        ...     "operator": {}}})
+        >>> str(dataset_path(cfg))
+        '/cache/lunar_lander-n500-s1-82a2f9bb'
+    """
+    ds = cfg.dataset
+    if ds.path is not None:
+        return Path(os.path.expanduser(str(ds.path)))
+    operator = OmegaConf.to_container(ds.operator, resolve=True) if ds.operator else {}
+    settings = {"operator": operator, "num_envs": ds.get("num_envs", 16)}
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:8]
+    root = Path(os.path.expanduser(str(ds.cache_dir)))
+    return root / f"{cfg.env}-n{ds.size}-s{ds.seed}-{digest}"
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock next to ``path`` so parallel runs of a sweep collect it only once."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # Windows: no lock, the atomic rename still protects the data
+        yield
+        return
+    with open(path.parent / f".{path.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def collect_dataset(
+    env: str,
+    path: Path,
+    *,
+    size: int,
+    seed: int,
+    operator: str = "scripted",
+    operator_params: dict[str, Any] | None = None,
+    num_envs: int = 16,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Collects ``size`` transitions of ``env`` into ``path`` with :mod:`torchrl_bv.data`.
+
+    ``operator`` is ``"scripted"`` (the default operator of the environment, parametrised by
+    ``operator_params``) or ``"keyboard"`` (LunarLander flown by a person). Returns the
+    dataset directory; see :func:`prepare_dataset` for an example.
+    """
+    from torchrl_bv.data import collect_lunar_lander, collect_predator_prey
+
+    params = dict(operator_params or {})
+    if env == "lunar_lander":
+        return collect_lunar_lander(
+            path,
+            size=size,
+            seed=seed,
+            operator=operator,
+            operator_config=params,
+            num_envs=num_envs,
+            overwrite=overwrite,
+            progress=progress,
+        )
+    return collect_predator_prey(
+        path, size=size, seed=seed, operator_config=params, overwrite=overwrite, progress=progress
+    )
+
+
+def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
+    """Loads the run's dataset, collecting it first when absent; checks its environment.
+
+    Examples:
+        >>> import tempfile
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.create({"env": "predator_prey", "dataset": {
+        ...     "path": None, "cache_dir": tempfile.mkdtemp(), "size": 30, "seed": 0,
+        ...     "num_envs": 1, "operator": {"edge_fraction": 0.9}}})
+        >>> ds = prepare_dataset(cfg, progress=False)  # collected into the cache
+        >>> ds.path == dataset_path(cfg), len(ds) >= 30
+        (True, True)
+        >>> prepare_dataset(cfg, progress=False).metadata.checksum == ds.metadata.checksum
+        True
+    """
+    from torchrl_bv.data import load_dataset
+
+    path = dataset_path(cfg)
+    with _locked(path):
+        if not path.exists():
+            log.info(
+                "dataset %s absent: collecting %d transitions of %s",
+                path,
+                cfg.dataset.size,
+                cfg.env,
+            )
+            operator = OmegaConf.to_container(cfg.dataset.operator, resolve=True) or {}
+            collect_dataset(
+                cfg.env,
+                path,
+                size=int(cfg.dataset.size),
+                seed=int(cfg.dataset.seed),
+                operator_params=operator,
+                num_envs=int(cfg.dataset.num_envs),
+                progress=progress,
+            )
+    return load_dataset(path, env_name=cfg.env)

@@ -1,0 +1,16 @@
+# @package _global_
+# MPE predator-prey (mpe2 simple_tag_v3): 3 predators (16-D), 1 prey (14-D), 2 obstacles,
+# discrete moves; scripted controllers. One model per agent, all with the same hyperparameters.
+env: predator_prey        # environment id understood by torchrl_bv.data
+
+dataset:
+  path: null              # dataset directory; null = <cache_dir>/<env>-n<size>-s<seed>-<hash of the operator>
+  cache_dir: ${oc.env:TORCHRL_BV_CACHE,'~/.cache/torchrl_bv'}  # where collected datasets are cached
+  size: 30000             # environment steps collected when the dataset is absent
+  seed: 0                 # seed of the collection (environment resets)
+  num_envs: 1             # environments stepped together while collecting (unused: one MPE world)
+  operator:               # the scripted controllers (torchrl_bv.data.PredatorPreyConfig)
+    edge_fraction: 0.9    # beyond this fraction of the half-width/height an agent is steered back
+    half_extent: 1.0      # half-width (= half-height) of the arena, in world units
+    num_obstacles: 2      # obstacles in the observation (to locate the other agents)
+  keyboard: {}            # (LunarLander only)

@@ -1,0 +1,10 @@
+# @package _global_
+# SPMO with a fixed alpha: max(L_mean, alpha * L_worst) + beta * (L_mean + alpha * L_worst).
+method:
+  name: spmo              # loss family: mean | worst | idmo | spmo
+  label: SPMO             # name of the method in reports
+  meta: false             # alpha meta-optimised by the twin learners
+loss:
+  _target_: torchrl_bv.objectives.SPMOLoss
+  alpha: 0.5              # trade-off weight in [0, 1] (kept fixed)
+  beta: 1.0e-4            # weight of the augmentation term

@@ -1,0 +1,2 @@
+# @package _global_
+# The reference budget of the study (DESIGN.md section 4): the values of train.yaml as they are.

@@ -1,0 +1,75 @@
+# torchrl-bv train: one world-model training run (the reference setup, DESIGN.md section 4).
+# Read it as the setup table of the study; every value can be overridden on the command line
+# (`torchrl-bv train train.epochs=50 optimizer.lr=3e-4`), and every `_target_` node can be
+# replaced by any class with a compatible signature (`optimizer._target_=torch.optim.Adam`).
+defaults:
+  - _bv_train_schema      # typed schema (torchrl_bv.experiment.schema): wrong types are refused
+  - _self_
+  - env: lunar_lander     # environment and dataset (set by the recipe)
+  - model: ${env}         # world model, the one of the environment by default
+  - method: spmo_mo       # loss family and meta-optimisation of alpha (set by the recipe)
+  - recipe: lunar_lander/spmo_mo  # environment x method, e.g. recipe=predator_prey/mean
+  - meta_objective: weighted      # what alpha is meta-optimised for: weighted | open_loop
+  - profile: reference    # budget: reference (200 epochs) | quick (README) | smoke (tests)
+  - study: custom        # preset sweep grid of `torchrl-bv sweep`, e.g. study=lunar_lander_weighted
+
+seed: 0                   # seeds the split, the model initialisation, mini-batches and the meta-policy
+
+split:
+  fractions: [0.7, 0.21, 0.09]  # train / validation / test shares of the transitions
+  by: episode             # episode: whole episodes per split (open-loop windows never straddle); transition: random transitions
+  seed: ${seed}           # seed of the split permutation
+
+optimizer:                # world-model optimiser (the twins are trained as one stacked t-Adam)
+  _target_: torchrl_bv.optim.TAdam  # t-Adam, Student-t robust Adam (Ilboudo et al., 2020)
+  lr: 1.0e-4              # model learning rate
+  k_dof: 1.0              # degrees-of-freedom scale of the Student-t first moment (inf = Adam)
+
+meta:                     # meta-optimisation of alpha (only used when method.meta is true)
+  policy:                 # Beta meta-policy over alpha, concentrations from a 1x100 ReLU network
+    _target_: torchrl_bv.meta.BetaMetaPolicy
+    init_mean: 0.5        # initial alpha-bar = E[pi]
+    hidden_size: 100      # units of the hidden layer
+  optimizer:              # meta-policy optimiser
+    _target_: torchrl_bv.optim.TAdam
+    lr: 1.0e-4            # meta learning rate
+  entropy_coef: 0.0       # weight of an entropy bonus of the meta-policy (0 in the reference)
+  warmup_epochs: 0        # epochs before the meta-policy starts to move
+
+train:
+  epochs: 200             # passes over the training split
+  batch_size: 64          # transitions per mini-batch
+  checkpoint_every: 1     # epochs between checkpoints (a killed run resumes from the last one)
+  drop_last: false        # drop the incomplete last mini-batch of an epoch
+  progress: true          # show a tqdm progress bar
+
+eval:                     # final evaluation on the TEST split, written to results.json
+  horizons: [1, 10]       # open-loop NLL horizons H
+  num_sequences: 256      # windows per horizon (fewer if the split holds fewer)
+
+resume: false             # continue the run found in the run directory (from its last checkpoint)
+threads: 1                # torch intra-op threads per run; the models are small, so one thread is fastest
+                          # (and a sweep runs one run per core); 0 keeps torch's default (all cores)
+
+hydra:
+  help:                   # `torchrl-bv train --help`
+    app_name: torchrl-bv train  # program name in the help text
+    header: |             # first lines of the help
+      torchrl-bv train: one world-model training run (torchrl_bv recipes; docs/usage.md).
+      Example: torchrl-bv train recipe=lunar_lander/spmo_mo meta_objective=open_loop meta_objective.horizon=10 seed=3
+    footer: |-            # last lines of the help
+      Resume a killed run with the same overrides plus resume=true, or: torchrl-bv train RUN_DIR.
+      Sweeps: torchrl-bv sweep key=a,b ... (hydra/launcher=local | ray_local | ray | slurm).
+  job:
+    name: train           # Hydra job name (log file train.log)
+    chdir: false          # keep the working directory (relative dataset paths stay valid)
+    config:
+      override_dirname:   # the run directory is named after the overrides, so that
+        kv_sep: "="       # the same command finds the same run again (resume)
+        item_sep: ","     # between overrides in the directory name
+        exclude_keys: [recipe, study, resume, threads, train.progress]  # not part of the name
+  run:
+    dir: runs/${hydra:runtime.choices.recipe}/${bv_run_name:${hydra:job.override_dirname}}  # one run
+  sweep:
+    dir: sweeps/${hydra.runtime.choices.study}  # the same sweep command finds its runs again (resume)
+    subdir: ${hydra.runtime.choices.recipe}/${bv_run_name:${hydra.job.override_dirname}}  # one run of the sweep

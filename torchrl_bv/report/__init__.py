@@ -1,0 +1,136 @@
+"""Reports of runs and sweeps: PNG figures and a Markdown table (``torchrl-bv report``).
+
+:func:`make_report` reads every run below a directory (its ``config.yaml``, the torchrl
+``CSVLogger`` scalars in ``logs/`` and ``results.json``), groups the runs by
+(environment, method, meta-objective setting), and writes into ``OUT``:
+
+- ``alpha_vs_w_<env>.png``: learned alpha-bar versus w, mean and 95% CI over seeds;
+- ``boxplots_<env>_<setting>.png``: final-epoch validation meta-objective, mean and worst NLL;
+- ``alpha_curves_<env>.png``: alpha-bar per epoch;
+- ``test_metrics_<env>.png``: the test-split metrics of ``results.json``;
+- ``report.md``: the tables (mean ± 95% CI half-width over seeds) and links to the figures;
+- ``summary.json``: the same numbers at full precision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from torchrl_bv.experiment.rundir import atomic_write_text
+from torchrl_bv.report.figures import alpha_curves, alpha_vs_w, box_plots, metric_bars
+from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
+from torchrl_bv.report.stats import mean_ci95
+from torchrl_bv.report.summary import (
+    TEST_METRICS,
+    VALIDATION_METRICS,
+    Condition,
+    group_runs,
+    markdown_table,
+    summarise,
+)
+
+__all__ = [
+    "Condition",
+    "RunRecord",
+    "find_runs",
+    "load_run",
+    "make_report",
+    "mean_ci95",
+    "read_scalar_csv",
+]
+
+
+_FIGURE_PREFIXES = ("alpha_vs_w", "alpha_curves", "boxplots", "test_metrics")
+
+
+def _json_number(x: float) -> float | None:
+    return None if math.isnan(x) else x
+
+
+def make_report(
+    directory: str | Path, *, out_dir: str | Path | None = None, last_epochs: int = 5
+) -> Path:
+    """Writes the figures, ``report.md`` and ``summary.json`` of a run or sweep directory.
+
+    Args:
+        directory (str or Path): a run directory, or any directory holding runs below it.
+
+    Keyword Args:
+        out_dir (str or Path, optional): where to write; defaults to ``directory/report``.
+        last_epochs (int): final epochs averaged per run (box plots pool them). Defaults to 5.
+
+    Returns:
+        The output directory.
+
+    Examples:
+        >>> import json, pathlib, tempfile
+        >>> from omegaconf import OmegaConf
+        >>> from torchrl.record.loggers.csv import CSVLogger
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> cfg = {"env": "lunar_lander", "seed": 0, "method": {"label": "SPMO+MO", "meta": True},
+        ...        "meta_objective": {"w": 0.5}}
+        >>> _ = (run / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+        >>> logger = CSVLogger(exp_name="train", log_dir=str(run / "logs"))
+        >>> for epoch, alpha in enumerate([0.5, 0.6, 0.7]):
+        ...     logger.log_scalar("alpha_mean", alpha, step=epoch)
+        >>> out = make_report(run, last_epochs=2)
+        >>> stats = json.loads((out / "summary.json").read_text())[0]["stats"]
+        >>> round(stats["alpha_mean"]["mean"], 6), stats["alpha_mean"]["n"]
+        (0.65, 1)
+        >>> sorted(p.name for p in out.glob("*.png"))
+        ['alpha_curves_lunar_lander.png']
+    """
+    if isinstance(last_epochs, bool) or not isinstance(last_epochs, int) or last_epochs < 1:
+        raise ValueError(f"last_epochs must be a positive int, got {last_epochs!r}.")
+    directory = Path(directory)
+    runs = find_runs(directory)
+    out = Path(out_dir) if out_dir is not None else directory / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in (p for prefix in _FIGURE_PREFIXES for p in out.glob(f"{prefix}_*.png")):
+        stale.unlink()  # figures of an earlier report of this directory
+    conditions = summarise(group_runs(runs), last_epochs)
+    test_keys = [(title, "test/" + key) for title, key in TEST_METRICS]
+
+    figures = [
+        *alpha_vs_w(conditions, out, last_epochs),
+        *alpha_curves(conditions, out),
+        *box_plots(conditions, out, last_epochs),
+        *metric_bars(conditions, out, test_keys),
+    ]
+    finished = sum(r.results is not None for r in runs)
+    lines = [
+        f"# torchrl-bv report: {directory}",
+        "",
+        f"{len(runs)} runs ({finished} finished) in {len(conditions)} conditions. "
+        "Cells are the mean over seeds ± the half-width of its 95% confidence interval "
+        "(Student t); NLL in nats.",
+        "",
+        "## Test split (final model, results.json)",
+        "",
+        markdown_table(conditions, test_keys),
+        f"## Validation, mean of the final {last_epochs} epochs of each run",
+        "",
+        markdown_table(conditions, VALIDATION_METRICS),
+        "## Figures",
+        "",
+        *[f"![{p.stem}]({p.name})" for p in figures],
+        "",
+    ]
+    atomic_write_text(out / "report.md", "\n".join(lines))
+    summary = [
+        {
+            "env": c.env,
+            "method": c.method,
+            "setting": c.setting,
+            "runs": [str(r.path) for r in c.runs],
+            "stats": {
+                k: {"mean": _json_number(m), "ci95": _json_number(h), "n": n}
+                for k, (m, h, n) in c.stats.items()
+            },
+        }
+        for c in conditions
+    ]
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return out
