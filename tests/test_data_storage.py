@@ -269,6 +269,14 @@ def test_replay_buffer_wraps_without_copy(dataset):
         ds.data, batch_size=4, storage="lazy_memmap", scratch_dir=path.parent / "rb"
     )
     assert len(copy) == 15
+    # a seed gives reproducible batches from the buffer's own generator
+    torch.manual_seed(123)
+    global_state = torch.get_rng_state()
+    a = make_replay_buffer(ds.data, batch_size=5, seed=7).sample()["index"]
+    b = make_replay_buffer(ds.data, batch_size=5, seed=7).sample()["index"]
+    assert torch.equal(a, b) and torch.equal(torch.get_rng_state(), global_state)
+    other = [make_replay_buffer(ds.data, batch_size=5, seed=s).sample()["index"] for s in range(5)]
+    assert any(not torch.equal(a, o) for o in other)
     with pytest.raises(ValueError, match="storage: expected 'wrap'"):
         make_replay_buffer(ds.data, batch_size=4, storage="disk")
     assert isinstance(ds.data, TensorDict)

@@ -492,3 +492,39 @@ def test_training_on_nearly_deterministic_dims_stays_finite(one_thread):
     floor = torch.exp(torch.tensor(model.min_log_std)) * model.target_normalizer.scale[2]
     assert (scale[:, 2] >= 0.99 * floor).all() and torch.isfinite(scale).all()
     assert torch.isfinite(model.agent_log_prob(td)).all()
+
+
+@pytest.mark.parametrize(
+    ("loss_cls", "kwargs"),
+    [(IDMOLoss, {"alpha": 0.6}), (SPMOLoss, {"alpha": 0.4, "beta": 0.05}), (WorstNLLLoss, {})],
+)
+def test_multi_agent_loss_equals_loop_over_separate_models(loss_cls, kwargs):
+    # Reference: one plain single-agent model per agent, holding that agent's weights and
+    # statistics, each with its own loss on its own data; the group loss is their sum and
+    # each agent's gradient is that of its own separate model.
+    from test_world_model import copy_agent
+
+    torch.manual_seed(0)
+    model = GaussianWorldModel(5, 4, group="adversary", n_agents=3, discrete_actions=True)
+    td = group_td(n=48, seed=2)
+    model.fit_normalizer(td)
+    total = loss_cls(model, **kwargs)(td)["loss_nll"]
+    total.backward()
+    expected = 0.0
+    for a in range(3):
+        single = copy_agent(model, a)
+        sub = TensorDict(
+            {
+                "observation": td["adversary", "observation"][:, a],
+                "action": td["adversary", "action"][:, a],
+                ("next", "observation"): td["next", "adversary", "observation"][:, a],
+            },
+            batch_size=[48],
+        )
+        value = loss_cls(single, **kwargs)(sub)["loss_nll"]
+        value.backward()
+        expected = expected + value.detach()
+        for k in range(len(model.net.weights)):
+            torch.testing.assert_close(model.net.weights[k].grad[a], single.net.weights[k].grad)
+            torch.testing.assert_close(model.net.biases[k].grad[a, 0], single.net.biases[k].grad)
+    torch.testing.assert_close(total.detach(), expected)

@@ -398,3 +398,49 @@ def test_default_keys_match_the_dataset_layout():
         assert keys.observation == KEYS.group(group, KEYS.observation)
         assert keys.action == KEYS.group(group, KEYS.action)
         assert keys.next_observation == KEYS.next_group(group, KEYS.observation)
+
+
+@pytest.mark.parametrize("group", [None, "adversary"])
+def test_padded_slots_may_hold_nan(group):
+    # Masked (padded) entries never reach the statistics, the loss or the gradients, even
+    # when they are NaN: without zeroing them, 0 * nan would poison the parameter gradients.
+    from torchrl_bv.objectives import SPMOLoss
+
+    torch.manual_seed(0)
+    if group is None:
+        model = GaussianWorldModel(4, 2, hidden_sizes=(16,))
+        td, mask = single_td(n=20), torch.arange(20) < 14
+        td["mask"] = mask
+        garbage = td.clone()
+        garbage["observation"][14:] = float("nan")
+        garbage["next", "observation"][14:] = float("inf")
+        valid = td[:14].exclude("mask")
+    else:
+        model = GaussianWorldModel(5, 4, group=group, n_agents=3, discrete_actions=True)
+        td = group_td(n=20)
+        mask = torch.ones(20, 3, dtype=torch.bool)
+        mask[12:, 1] = False
+        td[group, "mask"] = mask
+        garbage = td.clone()
+        garbage[group, "observation"][12:, 1] = float("nan")
+        garbage["next", group, "observation"][12:, 1] = float("nan")
+        garbage[group, "action"][12:, 1] = 3
+        valid = None
+    model.fit_normalizer(garbage)
+    stats = [b.clone() for b in model.buffers()]
+    model.fit_normalizer(td if valid is None else valid)
+    for before, after in zip(stats, model.buffers()):
+        torch.testing.assert_close(before, after)
+    loss = SPMOLoss(model, alpha=0.5, beta=0.1)
+    out = loss(garbage)
+    out["loss_nll"].backward()
+    grads = [p.grad.clone() for p in model.parameters()]
+    assert all(torch.isfinite(g).all() for g in grads)
+    model.zero_grad()
+    reference = loss(td)
+    reference["loss_nll"].backward()
+    torch.testing.assert_close(out["loss_nll"], reference["loss_nll"])
+    for g, p in zip(grads, model.parameters()):
+        torch.testing.assert_close(g, p.grad)
+    if valid is not None:  # and equal to the loss on the valid samples alone
+        torch.testing.assert_close(out["loss_nll"], loss(valid)["loss_nll"])

@@ -52,7 +52,9 @@ def make_replay_buffer(
             ``"lazy_memmap"`` copies into a ``LazyMemmapStorage`` under ``scratch_dir``.
         sampler: torchrl sampler (default ``RandomSampler``).
         scratch_dir: directory of the ``"lazy_memmap"`` storage (a temporary one if ``None``).
-        seed: when given, seeds torch's global generator (used by torchrl's samplers).
+        seed: when given, the buffer samples with its own ``torch.Generator`` seeded with
+            it (torchrl's ``generator`` argument): the same seed gives the same batches,
+            and torch's global generator is left alone. ``None`` uses the global one.
 
     Raises:
         ValueError: unknown ``storage`` or ``batch_size`` < 1.
@@ -70,10 +72,12 @@ def make_replay_buffer(
         raise ValueError(
             f"storage: expected 'wrap', 'lazy_tensor' or 'lazy_memmap', got {storage!r}"
         )
-    if seed is not None:
-        torch.manual_seed(seed)
+    generator = None if seed is None else torch.Generator().manual_seed(seed)
     rb = TensorDictReplayBuffer(
-        storage=store, sampler=sampler or RandomSampler(), batch_size=batch_size
+        storage=store,
+        sampler=sampler or RandomSampler(),
+        batch_size=batch_size,
+        generator=generator,
     )
     if storage != "wrap":
         rb.extend(data)

@@ -334,8 +334,10 @@ class GaussianWorldModel(TensorDictModuleBase):
             log_std_above_min, z_scaled, z_scaled, value=0.5 * math.exp(-2.0 * lo)
         )
         constant = self.observation_dim * (lo + 0.5 * math.log(2.0 * math.pi))
-        lp = torch.rsub(per_dim.sum(-1).add(norm.log_scale_sum), -constant)
-        return lp.unsqueeze(-1) if self.n_agents is None else lp
+        # -(constant + log-Jacobian) needs no gradient: one autograd node fewer. keepdim
+        # gives the single-agent column [*B, 1] directly (log_scale_sum is 0-d there).
+        offset = torch.add(norm.log_scale_sum, constant).neg_()
+        return torch.rsub(per_dim.sum(-1, keepdim=self.n_agents is None), offset)
 
     # ------------------------------------------------------ TensorDict methods
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -361,12 +363,31 @@ class GaussianWorldModel(TensorDictModuleBase):
 
         ``M = 1`` without an agent dimension, ``M = n_agents`` for a group.
         """
+        return self.log_prob(*self._masked_inputs(tensordict)[:3])
+
+    def _masked_inputs(
+        self, tensordict: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(observation, action, next_observation, mask)``, invalid entries zeroed.
+
+        Padded slots may hold anything (NaN included); even with a zero loss weight,
+        non-finite inputs would turn the parameter gradients into NaN (``0 * nan``), so
+        they are replaced by zeros. Without a mask the entries are returned as stored.
+        """
         keys = self._tensor_keys
-        return self.log_prob(
+        values = [
             tensordict.get(keys.observation),
             tensordict.get(keys.action),
             tensordict.get(keys.next_observation),
-        )
+        ]
+        mask = self.agent_mask(tensordict)
+        if mask is not None:
+            self._check_observation(values[0])
+            valid = mask if self.n_agents is not None else mask.squeeze(-1)
+            for i, value in enumerate(values):
+                v = valid.reshape(*valid.shape, *(1,) * (value.ndim - valid.ndim))
+                values[i] = torch.where(v, value, value.new_zeros(()))
+        return (*values, mask)
 
     def agent_mask(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         """Boolean validity ``[*B, M]`` read from the ``mask`` key, ``None`` if absent."""
@@ -391,15 +412,13 @@ class GaussianWorldModel(TensorDictModuleBase):
     def fit_normalizer(self, tensordict: TensorDictBase) -> GaussianWorldModel:
         """Fits the input and target normalisers on training data, returns ``self``.
 
-        Samples whose ``mask`` entry is ``False`` are ignored.
+        Samples whose ``mask`` entry is ``False`` are ignored (they may hold anything).
 
         Raises:
-            ValueError: if an entry holds NaN/inf, or a discrete action is out of range.
+            ValueError: if a valid entry holds NaN/inf, or a discrete action is out of range.
         """
         keys = self._tensor_keys
-        observation = tensordict.get(keys.observation)
-        action = tensordict.get(keys.action)
-        next_observation = tensordict.get(keys.next_observation)
+        observation, action, next_observation, mask = self._masked_inputs(tensordict)
         self._check_observation(observation)
         for key, value in (
             (keys.observation, observation),
@@ -418,7 +437,6 @@ class GaussianWorldModel(TensorDictModuleBase):
                 f"[0, {self.action_dim}), got values in "
                 f"[{int(action.min())}, {int(action.max())}]."
             )
-        mask = self.agent_mask(tensordict)
         if mask is not None and self.n_agents is None:
             mask = mask.squeeze(-1)
         x = torch.cat([observation, self._encode_action(action, observation)], -1)

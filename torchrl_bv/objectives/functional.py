@@ -111,5 +111,10 @@ def spmo(
 def spmo_mean_branch(
     mean: torch.Tensor, worst: torch.Tensor, alpha: float | torch.Tensor
 ) -> torch.Tensor:
-    """Fraction of columns whose SPMO maximum is attained by the mean branch (detached)."""
-    return torch.ge(mean.detach(), worst.detach() * alpha).to(mean.dtype).mean(-1)
+    """Fraction of columns whose SPMO maximum is attained by the mean branch.
+
+    A comparison, so the result never carries a gradient. Ties count as the mean branch
+    (``L_mean >= alpha * L_worst``), e.g. every column when ``alpha = 0``.
+    """
+    with torch.no_grad():
+        return torch.ge(mean, worst * alpha).mean(-1, dtype=mean.dtype)

@@ -220,22 +220,16 @@ class _NLLLossMixin:
         alpha, beta = self._coefficients()
         loss = shifted if self.reduction == "none" else self._scalarize(mean, worst, alpha, beta)
         with torch.no_grad():  # metrics: few ops, they are on the training hot path
-            stats = torch.stack([mean, worst, u])
-            column_mean, column_worst, _ = stats.unbind(0)
-            branch = torch.ge(column_mean, column_worst * alpha).sum(-1, dtype=nll.dtype)
-            if stats.shape[-1] > 1:
-                branch = branch / stats.shape[-1]
-            totals = stats.sum(-1)
-            totals[:2] += totals[2]  # raw statistics = shifted ones + utopia point
-            nll_mean, nll_worst, utopia = totals.unbind(0)
+            utopia = u.sum()
             out = {
                 OUTPUT_KEYS.loss: loss,
-                OUTPUT_KEYS.nll_mean: nll_mean,
-                OUTPUT_KEYS.nll_worst: nll_worst,
+                # raw statistics = shifted ones + utopia point
+                OUTPUT_KEYS.nll_mean: mean.sum() + utopia,
+                OUTPUT_KEYS.nll_worst: worst.sum() + utopia,
                 OUTPUT_KEYS.utopia: utopia,
                 OUTPUT_KEYS.alpha: self._metric(alpha, nll),
                 OUTPUT_KEYS.beta: self._metric(beta, nll),
-                OUTPUT_KEYS.spmo_mean_branch: branch,
+                OUTPUT_KEYS.spmo_mean_branch: F.spmo_mean_branch(mean, worst, alpha),
             }
         return TensorDict._new_unsafe(out, batch_size=torch.Size([]))
 
