@@ -1,8 +1,14 @@
 """One epoch of twin meta-optimised training vs one epoch of single-model training.
 
-Both run on the same ~49,000 LunarLander-sized transitions (8-D observation, 2-D action,
-i.e. 10-D in / 8-D out; the training split of ~70,000), mini-batches of 64, t-Adam lr
-1e-4, the reference world model (3 x 100 ReLU). Validation is a ~14,700-transition split.
+Both run on the same ~49,000 transitions, mini-batches of 64, t-Adam lr 1e-4, the
+reference world model (3 x 100 ReLU); validation is a ~14,700-transition split. Two
+model shapes (``--model``, default both, one after the other):
+
+* ``single``: LunarLander-sized (8-D observation, 2-D action, i.e. 10-D in / 8-D out;
+  the training split of ~70,000), one ``GaussianWorldModel``;
+* ``multi``: MPE predator-prey-sized, a ``MultiGroupWorldModel`` of the groups
+  ``adversary`` (3 agents, 16-D) and ``agent`` (1 agent, 14-D), 5 discrete actions, one
+  alpha for all agents.
 
 * twin: ``TwinMetaOptimizer.train_epoch`` - both twins trained on the same batches, the
   meta-objective evaluated for both twins, the REINFORCE step on the meta-policy, the
@@ -13,9 +19,10 @@ i.e. 10-D in / 8-D out; the training split of ~70,000), mini-batches of 64, t-Ad
 Epochs are interleaved (order alternating) and the ratios of the median and of the minimum
 epoch times are printed (target: <= 1.25); on a shared machine the minimum is the less
 disturbed estimate. ``--vectorize vmap`` measures the generic torch.vmap twins
-instead of the default (batched twins for a single-agent model).
+instead of the default (agent-batched twins).
 
-Run: ``python benchmarks/bench_twin_epoch.py [--repeats 3] [--meta weighted|openloop]``
+Run: ``python benchmarks/bench_twin_epoch.py [--model single|multi|both] [--repeats 3]
+[--meta weighted|openloop]``
 """
 
 from __future__ import annotations
@@ -28,11 +35,13 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bv.meta import FixedAlphaTrainer, OpenLoopNLL, TwinMetaOptimizer, WeightedMeanWorst
-from torchrl_bv.modules import GaussianWorldModel
+from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss
 
 OBS, ACT, HIDDEN, BATCH, LR = 8, 2, 100, 64, 1e-4
 EPISODE = 200
+GROUPS = {"adversary": (3, 16), "agent": (1, 14)}  # name: (agents, observation dim)
+MOVES = 5
 
 
 def make_data(n: int, seed: int) -> TensorDict:
@@ -62,30 +71,61 @@ def make_data(n: int, seed: int) -> TensorDict:
     return td[:n]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--samples", type=int, default=49_000)
-    parser.add_argument("--val-samples", type=int, default=14_700)
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--meta", choices=["weighted", "openloop"], default="weighted")
-    parser.add_argument("--vectorize", choices=["auto", "batched", "vmap"], default="auto")
-    parser.add_argument("--device", default="cpu")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+def make_multi_data(n: int, seed: int) -> TensorDict:
+    """MPE-shaped chained episodes: every agent moves by its discrete action, plus drift."""
+    g = torch.Generator().manual_seed(seed)
+    episodes = -(-n // EPISODE)
+    moves = torch.tensor([[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    td = TensorDict(batch_size=[episodes * EPISODE])
+    for group, (agents, dim) in GROUPS.items():
+        obs = torch.empty(episodes, EPISODE + 1, agents, dim)
+        obs[:, 0] = torch.randn(episodes, agents, dim, generator=g)
+        act = torch.randint(MOVES, (episodes, EPISODE, agents), generator=g)
+        for t in range(EPISODE):
+            s = obs[:, t]
+            nxt = s + 0.05 * torch.tanh(s.roll(1, -1)) + 0.02 * torch.randn(s.shape, generator=g)
+            nxt[..., :2] += 0.05 * moves[act[:, t]]
+            obs[:, t + 1] = nxt
+        td[group, "observation"] = obs[:, :-1].reshape(-1, agents, dim)
+        td[group, "action"] = act.reshape(-1, agents)
+        td["next", group, "observation"] = obs[:, 1:].reshape(-1, agents, dim)
+    td["step"] = torch.arange(EPISODE).expand(episodes, EPISODE).reshape(-1)
+    td["episode"] = torch.arange(episodes).unsqueeze(-1).expand(episodes, EPISODE).reshape(-1)
+    return td[:n]
+
+
+def make_model(kind: str) -> GaussianWorldModel | MultiGroupWorldModel:
+    """The reference world model for ``kind`` (``"single"`` or ``"multi"``), seeded."""
     torch.manual_seed(0)
+    if kind == "single":
+        return GaussianWorldModel(OBS, ACT, hidden_sizes=(HIDDEN,) * 3)
+    groups = {
+        group: GaussianWorldModel(
+            dim,
+            MOVES,
+            group=group,
+            n_agents=agents,
+            discrete_actions=True,
+            hidden_sizes=(HIDDEN,) * 3,
+        )
+        for group, (agents, dim) in GROUPS.items()
+    }
+    return MultiGroupWorldModel(groups)
+
+
+def run(kind: str, args: argparse.Namespace) -> None:
+    """Times twin and single epochs of one model shape, interleaved, and prints the ratios."""
     device = torch.device(args.device)
-    train = make_data(args.samples, 0).to(device)
-    val = make_data(args.val_samples, 1).to(device)
+    data = make_data if kind == "single" else make_multi_data
+    train = data(args.samples, 0).to(device)
+    val = data(args.val_samples, 1).to(device)
     if args.meta == "weighted":
         meta = WeightedMeanWorst(0.5)
     else:
         meta = OpenLoopNLL(horizon=10, num_sequences=256, seed=0)
 
-    def model() -> GaussianWorldModel:
-        torch.manual_seed(0)
-        wm = GaussianWorldModel(OBS, ACT, hidden_sizes=(HIDDEN,) * 3).to(device)
-        return wm.fit_normalizer(train)
+    def model() -> GaussianWorldModel | MultiGroupWorldModel:
+        return make_model(kind).to(device).fit_normalizer(train)
 
     trainers = {
         "single": FixedAlphaTrainer(IDMOLoss(model(), alpha=0.5), meta, lr=LR, batch_size=BATCH),
@@ -112,7 +152,7 @@ def main() -> None:
             wall[name].append(time.perf_counter() - start_wall)
     steps = -(-args.samples // BATCH)
     print(
-        f"device={device}, threads={args.threads}, meta={meta!r}, "
+        f"model={kind}, device={device}, threads={args.threads}, meta={meta!r}, "
         f"twins={trainers['twin'].vectorize}"
     )
     for name in names:
@@ -126,9 +166,25 @@ def main() -> None:
         ratio = statistics.median(times["twin"]) / statistics.median(times["single"])
         best = min(times["twin"]) / min(times["single"])
         print(
-            f"ratio twin / single ({label} time): {ratio:.3f} of medians, {best:.3f} of minima "
-            "(target <= 1.25)"
+            f"{kind}: ratio twin / single ({label} time): {ratio:.3f} of medians, "
+            f"{best:.3f} of minima (target <= 1.25)"
         )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", choices=["single", "multi", "both"], default="both")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--samples", type=int, default=49_000)
+    parser.add_argument("--val-samples", type=int, default=14_700)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--meta", choices=["weighted", "openloop"], default="weighted")
+    parser.add_argument("--vectorize", choices=["auto", "batched", "vmap"], default="auto")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    for kind in ("single", "multi") if args.model == "both" else (args.model,):
+        run(kind, args)
 
 
 if __name__ == "__main__":

@@ -82,8 +82,17 @@ def _multi_model(train):
     return MultiGroupWorldModel(groups).fit_normalizer(train)
 
 
+def _group_model(train):
+    torch.manual_seed(0)
+    model = GaussianWorldModel(
+        4, 5, group="adversary", n_agents=2, discrete_actions=True, hidden_sizes=(16,)
+    )
+    return model.fit_normalizer(train)
+
+
 CASES = {
     "single-idmo": (_single, _single_model, IDMOLoss, {"alpha": (0.0, 1.0)}),
+    "group-idmo": (_multi, _group_model, IDMOLoss, {"alpha": (0.0, 1.0)}),
     "multi-idmo": (_multi, _multi_model, IDMOLoss, {"alpha": (0.0, 1.0)}),
     "discrete-idmo": (_discrete, _discrete_model, IDMOLoss, {"alpha": (0.0, 1.0)}),
     "single-spmo-alpha-beta": (
@@ -107,7 +116,7 @@ def _sequential_epoch(model, loss, alpha_beta, optimizer, batches):
 @pytest.mark.parametrize(
     ("case", "vectorize"),
     [(case, "auto") for case in CASES]
-    + [("single-idmo", "vmap"), ("single-spmo-alpha-beta", "vmap")],
+    + [("single-idmo", "vmap"), ("multi-idmo", "vmap"), ("single-spmo-alpha-beta", "vmap")],
 )
 def test_vectorised_twins_equal_sequential_training(case, vectorize):
     make_data, make_model, loss_cls, ranges = CASES[case]
@@ -125,7 +134,7 @@ def test_vectorised_twins_equal_sequential_training(case, vectorize):
         meta_lr=0.0,
         vectorize=vectorize,
     )
-    expected = "VmapTwins" if vectorize == "vmap" or case.startswith("multi") else "BatchedTwins"
+    expected = "VmapTwins" if vectorize == "vmap" else "BatchedTwins"
     assert twins.vectorize == expected
     # Reference: two separate models, tmomentum's t-Adam, the same batches in the same order.
     refs = [RefTAdam(m.parameters(), lr=3e-3) for m in reference]
@@ -237,6 +246,31 @@ def test_non_finite_twin_loses_and_both_non_finite_raise():
         twins.train_epoch(train, val)
 
 
+@pytest.mark.parametrize("case", ["single-idmo", "multi-idmo"])
+@pytest.mark.parametrize("vectorize", ["auto", "vmap"])
+@pytest.mark.parametrize("bad", [0, 1])
+def test_twin_diverging_in_training_loses_without_touching_the_other(case, vectorize, bad):
+    make_data, make_model, loss_cls, _ = CASES[case]
+    train, val = make_data(64, 0), make_data(32, 1)
+    model = make_model(train)
+    clean = TwinMetaOptimizer(loss_cls(copy.deepcopy(model)), WeightedMeanWorst(0.5))
+    twins = TwinMetaOptimizer(loss_cls(model), WeightedMeanWorst(0.5), vectorize=vectorize)
+    with torch.no_grad():
+        twins.twins.parameters()[0][bad].fill_(math.nan)  # only twin `bad` diverges
+    stats, expected = twins.train_epoch(train, val), clean.train_epoch(train, val)
+    key = ("nonfinite_base", "nonfinite_sample")
+    assert (stats[key[bad]], stats[key[1 - bad]]) == (1.0, 0.0)
+    assert stats["winner_sample"] == float(1 - bad) and stats["policy_updated"] == 0.0
+    # The healthy twin trained exactly as without the NaN next to it, and was kept.
+    healthy = ("meta_base", "meta_sample")[1 - bad]
+    assert stats[healthy] == pytest.approx(expected[healthy], rel=1e-6)
+    for p in twins.optimizer.param_groups[0]["params"]:
+        assert torch.isfinite(p).all()
+        for value in twins.optimizer.state[p].values():
+            if isinstance(value, torch.Tensor):
+                assert torch.isfinite(value).all()
+
+
 def test_invalid_arguments():
     train = _single(16)
     model = _single_model(train)
@@ -257,19 +291,27 @@ def test_invalid_arguments():
         TwinMetaOptimizer(IDMOLoss(model), None)
     with pytest.raises(ValueError, match="vectorize"):
         TwinMetaOptimizer(IDMOLoss(model), meta, vectorize="loop")
+
+    class Custom(GaussianWorldModel):  # the batched copy could not reproduce a subclass
+        pass
+
+    custom = Custom(3, 1, hidden_sizes=(4,)).fit_normalizer(train)
+    with pytest.raises(ValueError, match="vectorize='batched' needs a GaussianWorldModel"):
+        TwinMetaOptimizer(IDMOLoss(custom), meta, vectorize="batched")
+    assert TwinMetaOptimizer(IDMOLoss(custom), meta).vectorize == "VmapTwins"
     multi = _multi_model(_multi(16))
-    with pytest.raises(ValueError, match="single-agent GaussianWorldModel"):
-        TwinMetaOptimizer(IDMOLoss(multi), meta, vectorize="batched")
     with pytest.raises(ValueError, match="every group"):
         TwinMetaOptimizer(IDMOLoss(multi), meta, policy=BetaMetaPolicy({"alpha_agent": (0, 1)}))
 
 
-def test_state_dict_resume_equals_uninterrupted():
-    train, val = _single(96), _single(32, 1)
+@pytest.mark.parametrize("case", ["single-idmo", "multi-idmo"])
+def test_state_dict_resume_equals_uninterrupted(case):
+    make_data, make_model, _, _ = CASES[case]
+    train, val = make_data(96), make_data(32, 1)
 
     def make():
         return TwinMetaOptimizer(
-            IDMOLoss(_single_model(train)), WeightedMeanWorst(0.7), lr=1e-2, meta_lr=1e-2
+            IDMOLoss(make_model(train)), WeightedMeanWorst(0.7), lr=1e-2, meta_lr=1e-2
         )
 
     full = make()
@@ -317,7 +359,8 @@ def test_fixed_alpha_trainer_raises_on_non_finite_loss():
         trainer.train_epoch(bad)
 
 
-def test_one_alpha_per_group_equals_separate_group_losses():
+@pytest.mark.parametrize("vectorize", ["auto", "vmap"])
+def test_one_alpha_per_group_equals_separate_group_losses(vectorize):
     train, val = _multi(96, 0), _multi(32, 1)
     model = _multi_model(train)
     reference = copy.deepcopy(model)
@@ -326,9 +369,15 @@ def test_one_alpha_per_group_equals_separate_group_losses():
         init_mean={"alpha_adversary": 0.2, "alpha_agent": 0.9},
     )
     twins = TwinMetaOptimizer(
-        IDMOLoss(model), WeightedMeanWorst(0.5), policy=policy, lr=3e-3, meta_lr=0.0, batch_size=32
+        IDMOLoss(model),
+        WeightedMeanWorst(0.5),
+        policy=policy,
+        lr=3e-3,
+        meta_lr=0.0,
+        batch_size=32,
+        vectorize=vectorize,
     )
-    assert twins.vectorize == "VmapTwins"
+    assert twins.vectorize == ("VmapTwins" if vectorize == "vmap" else "BatchedTwins")
     # Reference: the base twin, i.e. every group trained by its own IDMO loss and alpha.
     groups = reference.submodels()
     losses = [IDMOLoss(groups[0], alpha=0.2), IDMOLoss(groups[1], alpha=0.9)]
@@ -344,3 +393,17 @@ def test_one_alpha_per_group_equals_separate_group_losses():
     assert stats["alpha_adversary_mean"] == pytest.approx(0.2)
     assert stats["alpha_agent_mean"] == pytest.approx(0.9)
     assert stats["meta_base"] == pytest.approx(WeightedMeanWorst(0.5)(reference, val), rel=1e-5)
+
+
+def test_batched_twins_built_under_no_grad_train_every_parameter():
+    train, val = _multi(64), _multi(32, 1)
+    with torch.no_grad():
+        twins = TwinMetaOptimizer(
+            IDMOLoss(_multi_model(train)), WeightedMeanWorst(0.5), lr=1e-2, batch_size=16
+        )
+    assert twins.vectorize == "BatchedTwins"
+    before = twins.twin_params.clone()
+    twins.train_epoch(train, val)
+    after = twins.twin_params
+    for key in before.keys(include_nested=True, leaves_only=True):
+        assert not torch.equal(before[key], after[key]), key

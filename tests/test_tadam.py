@@ -152,6 +152,23 @@ def test_skips_parameters_without_gradient_and_runs_closure():
     assert b not in opt.state
 
 
+def test_parameters_with_different_step_counts_match_tmomentum():
+    # The first layer misses every third step, so the group's step counts differ.
+    model, reference = _mlp(0), _mlp(0)
+    opt = TAdam(model.parameters(), lr=1e-2)
+    ref = RefTAdam(reference.parameters(), lr=1e-2)
+    for step in range(8):
+        for m, o in ((model, opt), (reference, ref)):
+            o.zero_grad()
+            _loss(m, step, torch.float32).backward()
+            if step % 3 == 0:
+                m[0].weight.grad = m[0].bias.grad = None
+            o.step()
+    assert opt.state[model[0].weight]["step"] != opt.state[model[2].weight]["step"]
+    for p, q in zip(model.parameters(), reference.parameters()):
+        torch.testing.assert_close(p, q)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [

@@ -7,16 +7,19 @@ so :class:`~torchrl_bv.meta.TwinMetaOptimizer` does not care which one runs.
 * :class:`VmapTwins` works for any world model with ``agent_log_prob``/``agent_mask``
   (single agent, groups, several groups): the model is called through
   :func:`torch.func.functional_call` under :func:`torch.vmap`.
-* :class:`BatchedTwins` is the fast path for a single-agent
-  :class:`~torchrl_bv.modules.GaussianWorldModel`: the twins are the two "agents" of one
-  agent-batched copy of the model (each agent owns its weights, evaluated by one batched
-  matrix product per layer), so a twin step issues as many kernels as a single model's step
+* :class:`BatchedTwins` is the fast path for a :class:`~torchrl_bv.modules.GaussianWorldModel`
+  or a :class:`~torchrl_bv.modules.MultiGroupWorldModel` of them: the twins are twice the
+  agents of agent-batched copies of the group models (each agent owns its weights,
+  evaluated by one batched matrix product per layer), so a twin step issues about as many
+  kernels as a single model's step
   instead of paying vmap's per-operation cost (measured in
   ``benchmarks/bench_twin_epoch.py``). Columns of the losses are reduced independently and
   summed, so one call with a per-column ``alpha`` gives the sum of the two twins' losses.
 """
 
 from __future__ import annotations
+
+import copy
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -25,7 +28,7 @@ from torch.func import functional_call
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import column_stats
-from torchrl_bv.modules import GaussianWorldModel
+from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 
 __all__ = ["BatchedTwins", "VmapTwins", "make_twins"]
 
@@ -92,11 +95,15 @@ class _TwinsBase:
         """Model parameter name -> ``[2, *model_shape]`` view of the twins' values."""
         raise NotImplementedError
 
-    def step(self, batch: TensorDictBase, hyper: torch.Tensor):
-        """Both twins' losses summed (scalar), and per-twin batch statistics.
+    def prepare(self, hyper: torch.Tensor):
+        """What :meth:`step` needs of the epoch's hyperparameters ``[2, n]`` (once per epoch)."""
+        return hyper
+
+    def step(self, batch: TensorDictBase, prepared):
+        """Both twins' losses summed (scalar), and per-twin batch statistics (detached).
 
         Returns:
-            ``(loss, finite [2], nll_mean [2, M], nll_worst [2, M])``.
+            ``(loss, nll_mean [2, M], nll_worst [2, M])``.
         """
         raise NotImplementedError
 
@@ -149,9 +156,9 @@ class VmapTwins(_TwinsBase):
     def _one(self, params, hyper, batch):
         return functional_call(self._call, params, (batch, hyper), strict=False)
 
-    def step(self, batch: TensorDictBase, hyper: torch.Tensor):
-        objective, mean, worst = self._vmapped(self._call_params, hyper, batch)
-        return objective.sum(), torch.isfinite(objective), mean, worst
+    def step(self, batch: TensorDictBase, prepared: torch.Tensor):
+        objective, mean, worst = self._vmapped(self._call_params, prepared, batch)
+        return objective.sum(), mean, worst
 
 
 class _Objective(nn.Module):
@@ -178,87 +185,140 @@ class _Objective(nn.Module):
 
 
 class BatchedTwins(_TwinsBase):
-    """The twins as the two agents of one agent-batched copy of a single-agent model."""
+    """The twins as twice the agents of agent-batched copies of the model's group models.
 
-    def __init__(
-        self, world_model: GaussianWorldModel, loss_module: LossModule, names: list[str]
-    ) -> None:
+    A single-agent model becomes one model with 2 agents; a group of ``A`` agents (also
+    each group of a :class:`~torchrl_bv.modules.MultiGroupWorldModel`) becomes one group of
+    ``2 A`` agents, twin ``t`` owning agents ``t A .. t A + A - 1``. The optimiser sees
+    ``[2, *model_shape]`` leaves (so that t-Adam reduces over a whole twin tensor, as for
+    the original model); for a group, the copy's ``[2 A, ...]`` weights are persistent
+    views of those leaves.
+    """
+
+    def __init__(self, world_model: nn.Module, loss_module: LossModule, names: list[str]) -> None:
         super().__init__(world_model, loss_module, names)
-        model = world_model
-        activations = list(model.net.activations)
-        self.twin = GaussianWorldModel(
-            model.observation_dim,
-            model.action_dim,
-            n_agents=TWINS,
-            discrete_actions=model.discrete_actions,
-            hidden_sizes=model.net.hidden_sizes,
-            activation_class=type(activations[0]) if activations else nn.ReLU,
-            predict_delta=model.predict_delta,
-            min_log_std=model.min_log_std,
-            max_log_std=model.max_log_std,
-            normalizer_eps=model.input_normalizer.eps,
-        ).to(next(model.parameters()).device)
+        self._subs = world_model.submodels()
+        copies = [self._copy(sub) for sub in self._subs]
+        if isinstance(world_model, MultiGroupWorldModel):
+            groups = world_model.groups.keys()
+            self.twin: nn.Module = MultiGroupWorldModel(dict(zip(groups, copies)))
+        else:
+            (self.twin,) = copies
+        self._copies = copies
         self.refresh_normalizers()
         twin_params = dict(self.twin.named_parameters())
         if set(twin_params) != set(self.model_params):
             raise ValueError(
                 "BatchedTwins: the batched copy does not mirror the model's parameters"
             )
-        self._twin_params = twin_params
+        self._leaves: dict[str, nn.Parameter] = {}
         with torch.no_grad():
-            for name, value in self.canonical().items():
-                value.copy_(self.model_params[name].detach().unsqueeze(0).expand_as(value))
-        self._keys = model.tensor_keys
+            for name, p in self.model_params.items():
+                own = twin_params[name]
+                value = p.detach().unsqueeze(0).expand(TWINS, *p.shape)
+                if own.shape[0] == TWINS:  # one agent per twin: the copy's own parameter
+                    self._leaves[name] = own
+                    own.copy_(value.reshape(own.shape))
+                else:  # [2 A, ...] agents: a [2, A, ...] leaf, viewed by the copy
+                    self._leaves[name] = nn.Parameter(value.clone())
+        with torch.enable_grad():  # the views must carry the gradient to their leaves
+            for name, leaf in self._leaves.items():
+                if leaf is not twin_params[name]:
+                    module_name, _, attr = name.rpartition(".")
+                    module = self.twin.get_submodule(module_name)
+                    module._parameters[attr] = leaf.view(twin_params[name].shape)
+        self._columns = [sub.num_columns for sub in self._subs]
+
+    @staticmethod
+    def _copy(model: GaussianWorldModel) -> GaussianWorldModel:
+        agents = 1 if model.n_agents is None else model.n_agents
+        twin = GaussianWorldModel(
+            model.observation_dim,
+            model.action_dim,
+            n_agents=TWINS * agents,
+            discrete_actions=model.discrete_actions,
+            hidden_sizes=model.net.hidden_sizes,
+            predict_delta=model.predict_delta,
+            min_log_std=model.min_log_std,
+            max_log_std=model.max_log_std,
+            normalizer_eps=model.input_normalizer.eps,
+        )
+        twin.net.activations = copy.deepcopy(model.net.activations)
+        return twin.to(next(model.parameters()).device)
 
     @classmethod
     def supports(cls, world_model: nn.Module) -> bool:
-        """Single-agent :class:`GaussianWorldModel` with its own (unstacked) network."""
-        return (
-            type(world_model) is GaussianWorldModel
-            and world_model.n_agents is None
-            and all(p.dim() >= 1 for p in world_model.parameters())
-        )
+        """A :class:`GaussianWorldModel` (or a :class:`MultiGroupWorldModel` of them)."""
+        if type(world_model) is MultiGroupWorldModel:
+            subs = world_model.submodels()
+        elif type(world_model) is GaussianWorldModel:
+            subs = [world_model]
+        else:
+            return False
+        return all(type(sub) is GaussianWorldModel for sub in subs)
 
     @torch.no_grad()
     def refresh_normalizers(self) -> None:
-        """Copies the model's fitted normalisation statistics into the batched copy."""
-        for name in ("input_normalizer", "target_normalizer"):
-            src, dst = getattr(self.world_model, name), getattr(self.twin, name)
-            dst.set_statistics(src.loc.expand_as(dst.loc), src.scale.expand_as(dst.scale))
+        """Copies the model's fitted normalisation statistics into the batched copies."""
+        for sub, twin in zip(self._subs, self._copies):
+            for name in ("input_normalizer", "target_normalizer"):
+                src, dst = getattr(sub, name), getattr(twin, name)
+                dst.set_statistics(*(self._double(t, 0, sub) for t in (src.loc, src.scale)))
 
     def parameters(self) -> list[nn.Parameter]:
-        return list(self._twin_params.values())
+        return list(self._leaves.values())
 
     def canonical(self) -> dict[str, torch.Tensor]:
         return {
-            name: self._twin_params[name].view(TWINS, *p.shape)
-            for name, p in self.model_params.items()
+            name: leaf.view(TWINS, *self.model_params[name].shape)
+            for name, leaf in self._leaves.items()
         }
 
     @staticmethod
-    def _expand(x: torch.Tensor, feature_dim: bool) -> torch.Tensor:
-        if feature_dim:
-            return x.unsqueeze(-2).expand(*x.shape[:-1], TWINS, x.shape[-1])
-        return x.unsqueeze(-1).expand(*x.shape, TWINS)
+    def _double(x: torch.Tensor, dim: int, model: GaussianWorldModel) -> torch.Tensor:
+        """``x`` for both twins: a new twin dim at ``dim`` (single agent), or the agents twice."""
+        x = x.unsqueeze(dim).expand(*x.shape[:dim], TWINS, *x.shape[dim:])
+        if model.n_agents is None:
+            return x
+        return x.reshape(*x.shape[:dim], TWINS * x.shape[dim + 1], *x.shape[dim + 2 :])
 
-    def step(self, batch: TensorDictBase, hyper: torch.Tensor):
-        keys = self._keys
-        observation = batch.get(keys.observation)
-        action = batch.get(keys.action)
-        nll = -self.twin.log_prob(
-            self._expand(observation, True),
-            self._expand(action, action.ndim == observation.ndim),
-            self._expand(batch.get(keys.next_observation), True),
-        )
+    def prepare(self, hyper: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-column loss coefficients ``[2 M]`` (twin-major) from ``hyper [2, n]``."""
+        columns = sum(self._columns)
+        coefficients = {}
+        for name, i in self.index.items():
+            value = hyper[:, i]
+            if value.dim() == 1:
+                value = value.unsqueeze(-1).expand(TWINS, columns)
+            coefficients[name] = value.reshape(-1)
+        return coefficients
+
+    def step(self, batch: TensorDictBase, prepared: dict[str, torch.Tensor]):
+        dim = batch.batch_dims
+        nlls = []
+        for sub, twin in zip(self._subs, self._copies):
+            keys = sub.tensor_keys
+            lp = twin.log_prob(
+                *(
+                    self._double(batch.get(key), dim, sub)
+                    for key in (keys.observation, keys.action, keys.next_observation)
+                )
+            )
+            nlls.append(lp)
+        batch_shape = batch.batch_size
+        if len(nlls) == 1:
+            nll = -nlls[0]
+        else:  # [*B, 2, M] twin-major, every group's columns in the model's order
+            pieces = [n.view(*batch_shape, TWINS, m) for n, m in zip(nlls, self._columns)]
+            nll = -torch.cat(pieces, -1).view(*batch_shape, -1)
         mask = self.world_model.agent_mask(batch)
         if mask is not None:
-            mask = mask.expand(*mask.shape[:-1], TWINS)
+            mask = mask.unsqueeze(-2).expand(*batch_shape, TWINS, mask.shape[-1])
+            mask = mask.reshape(*batch_shape, -1)
         # Columns are reduced independently and summed: one call = base loss + sample loss.
-        coefficients = {name: hyper[:, i] for name, i in self.index.items()}
-        objective = self.loss_module.objective(nll, mask, **coefficients)
+        objective = self.loss_module.objective(nll, mask, **prepared)
         mean, worst = column_stats(nll, mask)
-        finite = torch.isfinite(mean) & torch.isfinite(worst)
-        return objective, finite, mean.unsqueeze(-1), worst.unsqueeze(-1)
+        return objective, mean.view(TWINS, -1), worst.view(TWINS, -1)
 
 
 def make_twins(
@@ -270,8 +330,8 @@ def make_twins(
     batched_ok = BatchedTwins.supports(world_model)
     if vectorize == "batched" and not batched_ok:
         raise ValueError(
-            "vectorize='batched' needs a single-agent GaussianWorldModel; use 'vmap' (or 'auto') "
-            f"for a {type(world_model).__name__}"
+            "vectorize='batched' needs a GaussianWorldModel or a MultiGroupWorldModel of them; "
+            f"use 'vmap' (or 'auto') for a {type(world_model).__name__}"
         )
     if vectorize == "batched" or (vectorize == "auto" and batched_ok):
         return BatchedTwins(world_model, loss_module, names)

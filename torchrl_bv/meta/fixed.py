@@ -93,7 +93,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
         self, train_data: TensorDictBase, val_data: TensorDictBase | None
     ) -> dict[str, float]:
         model, loss = self.world_model, self.loss_module
-        finite = mean_sum = worst_sum = None
+        mean_sum = worst_sum = None
         batches = self.epoch_batches(train_data)
         for batch in batches:
             nll = -model.agent_log_prob(batch)
@@ -103,11 +103,11 @@ class FixedAlphaTrainer(EpochTrainerBase):
             self.optimizer.step()
             self.optimizer.zero_grad()
             mean, worst = column_stats(nll, mask)
-            ok = torch.isfinite(objective)
-            finite = ok if finite is None else finite & ok
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
-        if not bool(finite):
+        # A NaN/inf NLL of a valid sample in any batch makes the sum non-finite (checked
+        # once per epoch, as for the twins).
+        if not bool(torch.isfinite(mean_sum).all()):
             raise MetaOptimizationError(
                 f"epoch {self.epoch}: the training loss became NaN/inf; lower lr or check the "
                 "data for NaN/inf"

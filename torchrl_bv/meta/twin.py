@@ -30,9 +30,10 @@ class TwinMetaOptimizer(EpochTrainerBase):
     1. both twins start equal (parameters *and* t-Adam state);
     2. the *base* twin trains one epoch with the policy mean :math:`\bar\alpha`, the
        *sample* twin with :math:`\alpha \sim \pi`, on the same mini-batches in the same
-       order. The twins are one stacked parameter set (leading dimension 2) trained by
-       :func:`torch.vmap` and one :class:`~torchrl_bv.optim.TAdam` with ``stacked_dims=1``,
-       so a step is two independent t-Adam steps;
+       order. The twins are one stacked parameter set (leading dimension 2) trained in one
+       pass (agent-batched copies of the model, or :func:`torch.vmap`; see ``vectorize``)
+       and one :class:`~torchrl_bv.optim.TAdam` with ``stacked_dims=1``, so a step is two
+       independent t-Adam steps;
     3. the meta-objective scores both on the validation data:
        :math:`\Delta L = L(\theta_{sample}) - L(\theta_{base})`;
     4. the meta-policy takes one REINFORCE step on
@@ -48,7 +49,8 @@ class TwinMetaOptimizer(EpochTrainerBase):
     Args:
         loss_module: an :class:`~torchrl_bv.objectives.IDMOLoss` or
             :class:`~torchrl_bv.objectives.SPMOLoss` around the world model (single- or
-            multi-agent); its ``objective(nll, mask, alpha, beta)`` is vmapped.
+            multi-agent); its ``objective(nll, mask, alpha, beta)`` is called with one
+            coefficient per twin (and column).
         meta_objective: callable ``(world_model, validation_data) -> float``, lower is
             better (e.g. :class:`~torchrl_bv.meta.WeightedMeanWorst`).
 
@@ -68,11 +70,11 @@ class TwinMetaOptimizer(EpochTrainerBase):
         drop_last: drop an incomplete last mini-batch. Defaults to ``False``.
         val_statistics: also log the kept model's validation NLL mean/worst.
         vectorize: how the twins are stacked: ``"vmap"`` (any world model, through
-            :func:`torch.vmap`), ``"batched"`` (single-agent ``GaussianWorldModel`` only:
-            the twins are the two agents of one agent-batched copy) or ``"auto"`` (default:
-            batched when possible, else vmap). On a CPU, one twin epoch of the reference
-            LunarLander setup costs about 1.3 single-model epochs batched and 1.7 with vmap
-            (``benchmarks/bench_twin_epoch.py``).
+            :func:`torch.vmap`), ``"batched"`` (``GaussianWorldModel`` or
+            ``MultiGroupWorldModel``: the twins are twice the agents of agent-batched
+            copies of the group models) or ``"auto"`` (default: batched when possible, else
+            vmap). On a CPU the batched twins are the faster form; the measured ratios are
+            printed by ``benchmarks/bench_twin_epoch.py``.
 
     Examples:
         >>> import torch
@@ -188,17 +190,19 @@ class TwinMetaOptimizer(EpochTrainerBase):
         hyper = torch.stack([hyper_mean, hyper_sample]).to(device)
         self.epoch_hyperparameters = hyper
 
-        finite = torch.ones(2, dtype=torch.bool, device=device)
+        prepared = self.twins.prepare(hyper)
         mean_sum = worst_sum = None
         batches = self.epoch_batches(train_data)
         for batch in batches:
-            objective, batch_finite, mean, worst = self.twins.step(batch, hyper)
+            objective, mean, worst = self.twins.step(batch, prepared)
             objective.backward()
             self.optimizer.step()
             self.optimizer.zero_grad()
-            finite &= batch_finite
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
+        # A NaN/inf NLL of a valid sample in any batch makes that twin's sum non-finite:
+        # one check per epoch instead of one device sync (or extra ops) per step.
+        finite = torch.isfinite(mean_sum).all(-1)
 
         meta = []
         for index in (BASE, SAMPLE):

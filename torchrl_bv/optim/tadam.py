@@ -176,13 +176,17 @@ class TAdam(Optimizer):
         for s in states:
             s["step"] += 1
         steps = {s["step"] for s in states}
+        # p -= lr / bc1 * m / (sqrt(v) / bc2 + eps) is applied as
+        # p -= (lr * bc2 / bc1) * m / (sqrt(v) + eps * bc2): one pass over the data less.
         if len(steps) == 1:  # the usual case: one scalar per op instead of a list
             step = steps.pop()
-            bias_corr2_sqrt: float | list[float] = math.sqrt(1.0 - beta2**step)
-            step_size: float | list[float] = -lr / (1.0 - beta1**step)
+            bias_corr2_sqrt = math.sqrt(1.0 - beta2**step)
+            eps_scaled: float | list[float] = eps * bias_corr2_sqrt
+            step_size: float | list[float] = -lr * bias_corr2_sqrt / (1.0 - beta1**step)
         else:
-            bias_corr2_sqrt = [math.sqrt(1.0 - beta2 ** s["step"]) for s in states]
-            step_size = [-lr / (1.0 - beta1 ** s["step"]) for s in states]
+            corr2 = [math.sqrt(1.0 - beta2 ** s["step"]) for s in states]
+            eps_scaled = [eps * c for c in corr2]
+            step_size = [-lr * c / (1.0 - beta1 ** s["step"]) for s, c in zip(states, corr2)]
 
         if group["weight_decay"] != 0:
             grads = torch._foreach_add(grads, params, alpha=group["weight_decay"])
@@ -214,8 +218,7 @@ class TAdam(Optimizer):
             denom = torch._foreach_sqrt(max_sqs)
         else:
             denom = torch._foreach_sqrt(exp_avg_sqs)
-        torch._foreach_div_(denom, bias_corr2_sqrt)
-        torch._foreach_add_(denom, eps)
+        torch._foreach_add_(denom, eps_scaled)
         torch._foreach_addcdiv_(params, exp_avgs, denom, step_size)
 
     @staticmethod
@@ -232,8 +235,9 @@ class TAdam(Optimizer):
             dof = torch.stack(dofs).view(-1, *lead)
             dim_plus_dof = torch.stack([s["dim_plus_dof"] for s in states]).view(-1, *lead)
             w_t = (torch.stack(wt) + dof).reciprocal_().mul_(dim_plus_dof)
-            w_sum = torch.stack(big_w).add_(w_t)
-            one_minus = torch.stack(big_w).div_(w_sum).neg_().add_(1.0).unbind(0)
+            big = torch.stack(big_w)
+            w_sum = big + w_t
+            one_minus = big.div_(w_sum).neg_().add_(1.0).unbind(0)
             torch._foreach_copy_(big_w, w_sum.mul_(beta1).unbind(0))
             return one_minus
         torch._foreach_add_(wt, dofs)
