@@ -70,3 +70,18 @@ def test_collect_keyboard_operator_headless(cli, tmp_path, monkeypatch):
     meta = load_dataset(out_dir, env_name="lunar_lander").metadata
     assert meta.operator == "keyboard" and meta.operator_params["fps"] == 0
     assert meta.size >= 40
+
+
+def test_collect_flags_are_shorthands(cli, tmp_path):
+    status, out, err = cli(
+        "collect", "predator_prey", "--out", "pp", "--size=30", "--seed", "4", "progress=false"
+    )
+    assert status == 0, err
+    meta = load_dataset(tmp_path / "pp", env_name="predator_prey").metadata
+    assert meta.seed == 4 and meta.size >= 30
+    status, _, err = cli("collect", "predator_prey", "--out", "pp", "--size=30", "progress=false")
+    assert status == 2 and "already exists" in err
+    status, _, err = cli(
+        "collect", "predator_prey", "--out", "pp", "--size=30", "--overwrite", "progress=false"
+    )
+    assert status == 0, err

@@ -128,3 +128,76 @@ def test_help_and_version(capsys):
 def test_unknown_launcher(cli):
     status, _, err = cli("sweep", "hydra/launcher=cloud9", "seed=0,1")
     _one_line_error(status, err, "unknown launcher 'cloud9'", "ray_local", "slurm")
+
+
+def test_missing_dataset_path_is_refused_not_collected(cli, tmp_path):
+    missing = tmp_path / "typo" / "ll"
+    status, _, err = cli(
+        "train", "recipe=lunar_lander/mean", f"dataset.path={missing}", "hydra.run.dir=runs/x"
+    )
+    _one_line_error(status, err, f"dataset.path={missing}: no such dataset", "torchrl-bv collect")
+    assert not missing.parent.exists()
+    assert not (tmp_path / "runs").exists()  # not even the empty runs/ Hydra created
+
+
+def test_corrupt_dataset_and_nan(cli, tmp_path, datasets):
+    import shutil
+
+    import numpy as np
+
+    bad = tmp_path / "bad"
+    shutil.copytree(datasets["predator_prey"], bad)
+    obs = np.memmap(bad / "tensors" / "agent" / "observation.memmap", dtype=np.float32, mode="r+")
+    obs[20] = np.nan
+    obs.flush()
+    args = ("train", "recipe=predator_prey/mean", "profile=smoke", f"dataset.path={bad}")
+    status, _, err = cli(*args, "hydra.run.dir=run")
+    _one_line_error(status, err, str(bad), "NaN")
+    (bad / "tensors" / "agent" / "observation.memmap").unlink()
+    status, _, err = cli(*args, "hydra.run.dir=run")
+    _one_line_error(status, err, str(bad), "missing")
+    assert not (tmp_path / "run").exists()
+
+
+def test_optimizer_target_refused_before_collecting(cli, tmp_path):
+    status, _, err = cli("train", "optimizer._target_=torch.optim.Adam", "hydra.run.dir=run")
+    _one_line_error(status, err, "optimizer._target_", "torchrl_bv.optim.TAdam")
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
+
+
+def test_unknown_option_and_unwritable_paths(cli, tmp_path):
+    status, _, err = cli("train", "--epochs=3")
+    _one_line_error(status, err, "unknown option '--epochs=3'", "key=value")
+    (tmp_path / "afile").write_text("")
+    status, _, err = cli("collect", "predator_prey", "--out", "afile/ds", "--size", "5")
+    _one_line_error(status, err, "out=afile/ds: cannot create afile")
+    status, _, err = cli("sweep", "seed=0,1", "hydra/launcher=slurm")
+    if not __import__("shutil").which("sbatch"):
+        _one_line_error(status, err, "hydra/launcher=slurm: no SLURM on this machine")
+
+
+def test_report_errors(cli, tmp_path, fake_run_factory):
+    run = fake_run_factory(tmp_path / "run", scalars={"alpha_mean": [0.5, 0.6]})
+    (tmp_path / "afile").write_text("")
+    status, _, err = cli("report", run, "--out", tmp_path / "afile")
+    _one_line_error(status, err, "afile: cannot create the report directory")
+    status, _, err = cli("report", run, "--last-epochs", "0")
+    _one_line_error(status, err, "--last-epochs: expected an integer >= 1, got '0'")
+    status, _, err = cli("report")
+    _one_line_error(status, err, "required: directory")
+    status, _, err = cli("report", tmp_path / "nowhere")
+    _one_line_error(status, err, "nowhere: no such directory")
+    assert not (run / "report").exists()
+
+
+def test_failed_run_of_a_sweep_is_one_line_naming_it(cli, tmp_path, datasets):
+    status, _, err = cli(
+        "sweep",
+        "recipe=predator_prey/mean",
+        "meta_objective.w=2",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        "hydra.sweep.dir=sweep",
+        "hydra/launcher=basic",
+    )
+    _one_line_error(status, err, "run recipe=predator_prey/mean meta_objective.w=2", "[0, 1]")

@@ -4,6 +4,7 @@ Every sub-command except ``report`` takes Hydra overrides (``key=value``), the s
 everywhere::
 
     torchrl-bv collect lunar_lander out=data/ll size=5000 seed=1 operator=keyboard
+    torchrl-bv collect predator_prey --out data/pp --size 3000     # the same, as flags
     torchrl-bv train recipe=lunar_lander/spmo_mo meta_objective=open_loop \
         meta_objective.horizon=10 seed=3
     torchrl-bv train profile=quick                      # the README's few-minute run
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -39,7 +41,9 @@ PROG = "torchrl-bv"
 COMMANDS = ("collect", "train", "sweep", "report")
 USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
 
-  collect ENV [key=value ...]   collect a dataset (ENV: lunar_lander | predator_prey)
+  collect ENV [key=value ...]   collect a dataset (ENV: lunar_lander | predator_prey);
+                                --out DIR, --size N, --seed S, --operator scripted|keyboard,
+                                --overwrite are shorthands for out=DIR size=N ...
   train [RUN_DIR] [key=value ...]
                                 train one model (RUN_DIR: continue that run)
   sweep [key=a,b ...]           Hydra multirun over the given grid (resumable)
@@ -59,7 +63,14 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
 
     from torchrl_bv.experiment.errors import ExperimentError
 
-    types: list[type[BaseException]] = [ExperimentError, HydraException, OmegaConfBaseException]
+    # OSError: a path the user named cannot be created or read (permissions, a file in
+    # the way, a missing parent); HYDRA_FULL_ERROR=1 still shows the traceback.
+    types: list[type[BaseException]] = [
+        ExperimentError,
+        HydraException,
+        OmegaConfBaseException,
+        OSError,
+    ]
     with contextlib.suppress(ImportError, AttributeError):
         from torchrl_bv.data import DatasetError
 
@@ -98,6 +109,8 @@ def _one_line(err: BaseException) -> str:
     """Hydra and OmegaConf messages span lines; keep their content on one line."""
     from hydra.errors import MissingConfigException
 
+    if isinstance(err, OSError) and err.filename and err.strerror:
+        return f"{err.filename}: {err.strerror}."
     if isinstance(err, MissingConfigException) and err.missing_cfg_file:
         missing = err.missing_cfg_file
         if missing.startswith("hydra/launcher/"):
@@ -153,11 +166,38 @@ class _UserAbort(BaseException):
     """Carries a user error of a single run past Hydra's ``run_job`` (which catches Exception).
 
     Hydra would otherwise print "Error executing job with overrides: ..." before our line.
+    ``job`` names the failed run of a sweep.
     """
 
-    def __init__(self, error: BaseException) -> None:
+    def __init__(self, error: BaseException, job: str | None = None) -> None:
         super().__init__(str(error))
         self.error = error
+        self.job = job
+
+
+class _JobLineFilter:
+    """``sys.stderr`` of a sweep without Hydra's "Error executing job with overrides" line.
+
+    A failed run of a multirun is re-raised by Hydra after that line; the CLI prints one
+    line instead, naming the run (``job``) and the error.
+    """
+
+    PREFIX = "Error executing job with overrides: "
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self.job: str | None = None
+
+    def write(self, text: str) -> int:
+        if text.startswith(self.PREFIX):
+            overrides = text[len(self.PREFIX) :].strip().strip("[]").replace("'", "")
+            kept = [o for o in overrides.split(", ") if not o.startswith("resume=")]
+            self.job = " ".join(kept)
+            return len(text)
+        return self._stream.write(text)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
 
 
 def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
@@ -184,6 +224,21 @@ def _collect_task(cfg: Any) -> Any:
     return _guard(collect_task, cfg)
 
 
+def _check_flags(command: str, args: Sequence[str]) -> None:
+    """An unknown ``--option`` gets one line instead of Hydra's whole usage text."""
+    from hydra._internal.utils import get_args_parser
+
+    from torchrl_bv.experiment.errors import ConfigError
+
+    known = get_args_parser()._option_string_actions
+    for arg in args:
+        if arg.startswith("-") and arg.split("=", 1)[0] not in known:
+            raise ConfigError(
+                f"unknown option {arg!r}; settings are key=value overrides "
+                f"(`{PROG} {command} --help` lists them)."
+            )
+
+
 def _run_hydra(
     command: str, config_name: str, task: Callable[[Any], Any], args: Sequence[str]
 ) -> int:
@@ -193,11 +248,22 @@ def _run_hydra(
     from torchrl_bv.experiment.schema import register_schemas
     from torchrl_bv.recipes import SEARCH_PATH
 
+    _check_flags(command, args)
     register_schemas()
     register_resolvers()
     entry = hydra.main(config_path=SEARCH_PATH, config_name=config_name, version_base="1.3")(task)
+    stderr = sys.stderr
+    jobs = _JobLineFilter(stderr)
     with _patched_argv_env([f"{PROG} {command}", *args]):
-        entry()
+        sys.stderr = jobs
+        try:
+            entry()
+        except _user_error_types() as err:
+            if jobs.job is None:
+                raise
+            raise _UserAbort(err, job=f"run {jobs.job}") from err
+        finally:
+            sys.stderr = stderr
     return 0
 
 
@@ -245,26 +311,67 @@ def _sweep_args(args: list[str]) -> list[str]:
         extra.append("hydra/launcher=local")
     if not any(a.split("=", 1)[0] == "resume" for a in args):
         extra.append("resume=true")
+    if "hydra/launcher=slurm" in args and not shutil.which("sbatch"):
+        from torchrl_bv.experiment.errors import ConfigError
+
+        raise ConfigError(
+            "hydra/launcher=slurm: no SLURM on this machine (sbatch is not on PATH); run the "
+            "sweep from a login node of the cluster, or use hydra/launcher=local or ray_local."
+        )
     return [*extra, *args]
 
 
-def _collect_args(args: list[str]) -> list[str]:
-    """``collect ENV ...``: the positional environment is shorthand for ``env=ENV``."""
-    if args and "=" not in args[0] and not args[0].startswith("-"):
-        from torchrl_bv.experiment.errors import ConfigError
+_COLLECT_OPTIONS = ("out", "size", "seed", "operator")
 
+
+def _collect_args(args: list[str]) -> list[str]:
+    """``collect ENV [--out DIR] ...``: shorthands for ``env=ENV out=DIR ...``.
+
+    Examples:
+        >>> _collect_args(["lunar_lander", "--out", "d", "--size=50", "--overwrite", "seed=1"])
+        ['env=lunar_lander', 'out=d', 'size=50', 'overwrite=true', 'seed=1']
+    """
+    from torchrl_bv.experiment.errors import ConfigError
+
+    args = list(args)
+    if args and "=" not in args[0] and not args[0].startswith("-"):
         if args[0] not in ENV_CHOICES:
             raise ConfigError(
                 f"unknown environment {args[0]!r}; expected one of {', '.join(ENV_CHOICES)}."
             )
-        return [f"env={args[0]}", *args[1:]]
-    return args
+        args[0] = f"env={args[0]}"
+    out: list[str] = []
+    while args:
+        arg = args.pop(0)
+        name, eq, value = arg[2:].partition("=")
+        if arg == "--overwrite":
+            out.append("overwrite=true")
+        elif arg.startswith("--") and name in _COLLECT_OPTIONS:
+            if not eq:
+                if not args:
+                    raise ConfigError(f"--{name}: expected a value (--{name} VALUE).")
+                value = args.pop(0)
+            out.append(f"{name}={value}")
+        else:
+            out.append(arg)
+    return out
 
 
 def _report(args: list[str]) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(
+    class Parser(argparse.ArgumentParser):
+        def error(self, message: str) -> None:  # one line, not the usage text
+            self.exit(
+                USER_ERROR_STATUS, f"{self.prog}: error: {message} (see {self.prog} --help)\n"
+            )
+
+    def positive_int(text: str) -> int:
+        if not text.isdigit() or int(text) < 1:
+            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+        return int(text)
+
+    parser = Parser(
         prog=f"{PROG} report",
         description="PNG figures and a Markdown table (report.md) of a run or sweep directory.",
     )
@@ -272,7 +379,7 @@ def _report(args: list[str]) -> int:
     parser.add_argument("--out", default=None, help="output directory (default: DIRECTORY/report)")
     parser.add_argument(
         "--last-epochs",
-        type=int,
+        type=positive_int,
         default=5,
         help="final epochs summarised by the box plots and tables (default: 5)",
     )
@@ -324,7 +431,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _UserAbort as abort:
         if debug:
             raise abort.error from None
-        print(f"{PROG} {argv[0]}: error: {_one_line(abort.error)}", file=sys.stderr)
+        where = f"{abort.job}: " if abort.job else ""
+        print(f"{PROG} {argv[0]}: error: {where}{_one_line(abort.error)}", file=sys.stderr)
         return USER_ERROR_STATUS
     except user_errors as err:
         if debug:

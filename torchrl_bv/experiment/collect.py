@@ -32,6 +32,10 @@ def collect_task(cfg: DictConfig) -> Path:
     if cfg.operator == "keyboard" and cfg.env != "lunar_lander":
         raise ConfigError(f"operator=keyboard: only lunar_lander is flown by hand, not {cfg.env}.")
     out = Path(cfg.out).expanduser() if cfg.out is not None else dataset_path(cfg)
+    try:  # fail before a long collection, not when saving it
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"out={out}: cannot create {out.parent} ({err.strerror}).") from None
     node = cfg.dataset.operator if cfg.operator == "scripted" else cfg.dataset.keyboard
     params = OmegaConf.to_container(node, resolve=True) or {}
     path = collect_dataset(

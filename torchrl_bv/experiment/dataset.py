@@ -13,6 +13,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_bv.experiment.errors import ConfigError
+
 __all__ = ["collect_dataset", "dataset_path", "prepare_dataset"]
 
 log = logging.getLogger(__name__)
@@ -115,6 +117,14 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
     from torchrl_bv.data import load_dataset
 
     path = dataset_path(cfg)
+    if cfg.dataset.path is not None and not path.exists():
+        # A path the user typed is never collected into: a typo would start a long
+        # collection in the wrong place. The cache (dataset.path=null) is.
+        raise ConfigError(
+            f"dataset.path={cfg.dataset.path}: no such dataset; collect it with "
+            f"`torchrl-bv collect {cfg.env} out={cfg.dataset.path}`, or leave dataset.path "
+            "unset to collect into the cache."
+        )
     with _locked(path):
         if not path.exists():
             log.info(

@@ -49,6 +49,18 @@ def _only_hydra_files(path: Path) -> bool:
     return all(p.name == ".hydra" or p.suffix == ".log" for p in path.iterdir())
 
 
+def _remove_empty_parents(path: Path) -> None:
+    """Removes the empty ``runs/<env>/<method>`` levels Hydra created above a failed run."""
+    cwd = Path.cwd().resolve()
+    for parent in path.resolve().parents:
+        if parent == cwd or cwd not in parent.parents:
+            return  # never above the working directory
+        try:
+            parent.rmdir()
+        except OSError:
+            return  # not empty (other runs) or not ours
+
+
 def _check_same_config(run_dir: RunDirectory, cfg: DictConfig) -> None:
     saved = OmegaConf.to_container(run_dir.read_config(), resolve=True)
     now = OmegaConf.to_container(cfg, resolve=True)
@@ -129,16 +141,18 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
         if _check_run_dir(run_dir, cfg):
             log.info("%s: already finished, skipped", run_dir.path)
             return run_dir.read_results()
+        optimizers = _optimizer_options(cfg)  # before a possibly long collection
         from torchrl_bv.experiment.dataset import prepare_dataset
 
         dataset = prepare_dataset(cfg, progress=bool(cfg.train.progress))
         splits = _split(cfg, dataset)
         check_horizon(cfg, splits.validation)
         torch.manual_seed(int(cfg.seed))
-        components = _build_components(cfg, splits)
+        components = _build_components(cfg, splits, optimizers)
     except BaseException:
         if fresh and run_dir.path.is_dir() and _only_hydra_files(run_dir.path):
             shutil.rmtree(run_dir.path, ignore_errors=True)
+            _remove_empty_parents(run_dir.path)
         raise
     if not run_dir.config_path.is_file():
         run_dir.write_config(cfg)
@@ -194,14 +208,29 @@ def _tadam_options(name: str, node: DictConfig) -> tuple[float, dict[str, Any]]:
     return float(lr), options
 
 
-def _build_components(cfg: DictConfig, splits: Any) -> dict[str, Any]:
+def _optimizer_options(cfg: DictConfig) -> dict[str, tuple[float, dict[str, Any]]]:
+    """The checked t-Adam options of the model's and (with ``method.meta``) the policy's."""
+    options = {"optimizer": _tadam_options("optimizer", cfg.optimizer)}
+    if cfg.method.meta:
+        options["meta.optimizer"] = _tadam_options("meta.optimizer", cfg.meta.optimizer)
+        if options["meta.optimizer"][1]:
+            raise ConfigError(
+                f"meta.optimizer: only lr is configurable for the meta-policy, got "
+                f"{sorted(options['meta.optimizer'][1])}."
+            )
+    return options
+
+
+def _build_components(
+    cfg: DictConfig, splits: Any, optimizers: dict[str, tuple[float, dict[str, Any]]]
+) -> dict[str, Any]:
     from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer
 
     model = build("model", cfg.model)
     model.fit_normalizer(splits.train)
     loss = build("loss", cfg.loss, model)
     meta_objective = build("meta_objective", cfg.meta_objective)
-    lr, optimizer_kwargs = _tadam_options("optimizer", cfg.optimizer)
+    lr, optimizer_kwargs = optimizers["optimizer"]
     common = {
         "lr": lr,
         "batch_size": int(cfg.train.batch_size),
@@ -211,17 +240,11 @@ def _build_components(cfg: DictConfig, splits: Any) -> dict[str, Any]:
     }
     try:
         if cfg.method.meta:
-            meta_lr, meta_kwargs = _tadam_options("meta.optimizer", cfg.meta.optimizer)
-            if meta_kwargs:
-                raise ConfigError(
-                    f"meta.optimizer: only lr is configurable for the meta-policy, got "
-                    f"{sorted(meta_kwargs)}."
-                )
             trainer = TwinMetaOptimizer(
                 loss,
                 meta_objective,
                 policy=build("meta.policy", cfg.meta.policy),
-                meta_lr=meta_lr,
+                meta_lr=optimizers["meta.optimizer"][0],
                 entropy_coef=float(cfg.meta.entropy_coef),
                 warmup_epochs=int(cfg.meta.warmup_epochs),
                 **common,

@@ -1,7 +1,9 @@
 # torchrl-bv train: one world-model training run (the reference setup, DESIGN.md section 4).
 # Read it as the setup table of the study; every value can be overridden on the command line
-# (`torchrl-bv train train.epochs=50 optimizer.lr=3e-4`), and every `_target_` node can be
-# replaced by any class with a compatible signature (`optimizer._target_=torch.optim.Adam`).
+# (`torchrl-bv train train.epochs=50 optimizer.lr=3e-4`), and the model, loss, meta-policy and
+# meta-objective `_target_` nodes can be replaced by any class with a compatible signature
+# (`model.activation_class.path=torch.nn.Tanh`, `loss._target_=my_pkg.MyLoss`). The optimisers
+# stay t-Adam (both twins are one stacked t-Adam); `optimizer.k_dof=inf` gives Adam's moments.
 defaults:
   - _bv_train_schema      # typed schema (torchrl_bv.experiment.schema): wrong types are refused
   - _self_

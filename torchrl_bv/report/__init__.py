@@ -18,6 +18,7 @@ import json
 import math
 from pathlib import Path
 
+from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.experiment.rundir import atomic_write_text
 from torchrl_bv.report.figures import alpha_curves, alpha_vs_w, box_plots, metric_bars
 from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
@@ -83,11 +84,16 @@ def make_report(
         ['alpha_curves_lunar_lander.png']
     """
     if isinstance(last_epochs, bool) or not isinstance(last_epochs, int) or last_epochs < 1:
-        raise ValueError(f"last_epochs must be a positive int, got {last_epochs!r}.")
+        raise ConfigError(f"last_epochs: expected an integer >= 1, got {last_epochs!r}.")
     directory = Path(directory)
     runs = find_runs(directory)
     out = Path(out_dir) if out_dir is not None else directory / "report"
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunDirectoryError(
+            f"{out}: cannot create the report directory ({err.strerror or err})."
+        ) from None
     for stale in (p for prefix in _FIGURE_PREFIXES for p in out.glob(f"{prefix}_*.png")):
         stale.unlink()  # figures of an earlier report of this directory
     conditions = summarise(group_runs(runs), last_epochs)

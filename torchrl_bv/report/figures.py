@@ -7,6 +7,7 @@ headless machine and leaves the global matplotlib backend of the caller untouche
 from __future__ import annotations
 
 import math
+import os
 import re
 from collections import defaultdict
 from collections.abc import Sequence
@@ -33,8 +34,14 @@ def _slug(text: str) -> str:
 
 
 def _save(fig: Figure, path: Path) -> Path:
+    """Writes the PNG under a temporary name, then renames it (never a half-written figure)."""
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=110)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -66,10 +73,13 @@ def alpha_vs_w(conditions: Sequence[Condition], out_dir: Path, last_epochs: int)
             lo = [m - (0.0 if math.isnan(h) else h) for m, h in zip(means, cis)]
             hi = [m + (0.0 if math.isnan(h) else h) for m, h in zip(means, cis)]
             ax.fill_between(ws, lo, hi, color=line.get_color(), alpha=0.2)
-        ax.set_title(f"{env}: learned alpha-bar vs meta-objective weight w")
+        seeds = sorted({c.stats["alpha_mean"][2] for pts in methods.values() for _, c in pts})
+        n = f"{seeds[0]}" if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]}"
+        ax.set_title(f"{env}: learned alpha-bar vs meta-objective weight w ({n} seeds)")
         ax.set_xlabel("w, weight of the worst validation NLL (unitless)")
         ax.set_ylabel(f"alpha-bar, mean of final {last_epochs} epochs (unitless)")
         ax.set_xlim(-0.02, 1.02)
+        ax.set_ylim(0.0, 1.0)  # alpha lives in [0, 1]; a wide CI band is clipped
         ax.grid(alpha=0.3)
         ax.legend(title="method (band: 95% CI over seeds)")
         fig.tight_layout()
@@ -105,7 +115,10 @@ def box_plots(conditions: Sequence[Condition], out_dir: Path, last_epochs: int) 
             ax.set_xlabel("method")
             ax.set_ylabel(unit)
             ax.grid(alpha=0.3, axis="y")
-        fig.suptitle(f"{env}, meta-objective {setting}: final {last_epochs} epochs of every seed")
+        fig.suptitle(
+            f"{env}, meta-objective {setting}: final {last_epochs} epochs of every seed "
+            "(box: quartiles, line: median, whiskers: 1.5 IQR; lower is better)"
+        )
         fig.tight_layout()
         paths.append(_save(fig, out_dir / f"boxplots_{_slug(env)}_{_slug(setting)}.png"))
     return paths
@@ -143,7 +156,12 @@ def alpha_curves(conditions: Sequence[Condition], out_dir: Path) -> list[Path]:
             ax.set_ylabel("alpha-bar = E[Beta meta-policy] (unitless)")
             ax.set_ylim(0.0, 1.0)
             ax.grid(alpha=0.3)
-            ax.legend(title="meta-objective", fontsize="small", ncol=2 if len(conds) > 6 else 1)
+            ax.legend(
+                title="meta-objective (line: mean, band: 95% CI over seeds)",
+                title_fontsize="small",
+                fontsize="small",
+                ncol=2 if len(conds) > 6 else 1,
+            )
         fig.tight_layout()
         paths.append(_save(fig, out_dir / f"alpha_curves_{_slug(env)}.png"))
     return paths
@@ -152,7 +170,11 @@ def alpha_curves(conditions: Sequence[Condition], out_dir: Path) -> list[Path]:
 def metric_bars(
     conditions: Sequence[Condition], out_dir: Path, metrics: Sequence[tuple[str, str]]
 ) -> list[Path]:
-    """Test-split metrics per condition as bars with 95% CI error bars, one figure per env."""
+    """Test-split metrics per condition, one panel per metric, with 95% CI error bars.
+
+    Each metric gets its own horizontal axis (mean NLL and a 10-step open-loop NLL differ by
+    orders of magnitude); the conditions share the vertical axis, labelled once.
+    """
     paths = []
     by_env: dict[str, list[Condition]] = defaultdict(list)
     for cond in conditions:
@@ -161,21 +183,29 @@ def metric_bars(
         present = [(t, k) for t, k in metrics if any(c.stats[k][2] for c in conds)]
         if not present:
             continue
-        fig = Figure(figsize=(min(16.0, max(6.4, 0.35 * len(conds) * len(present) + 2.0)), 4.6))
-        ax = fig.add_subplot()
-        width = 0.8 / len(conds)
-        for i, cond in enumerate(conds):
-            xs = [j + (i - (len(conds) - 1) / 2) * width for j in range(len(present))]
-            means = [cond.stats[k][0] for _, k in present]
-            errs = [0.0 if math.isnan(cond.stats[k][1]) else cond.stats[k][1] for _, k in present]
-            ax.bar(xs, means, width=width, yerr=errs, capsize=3, label=cond.label)
-        ax.set_xticks(range(len(present)))
-        ax.set_xticklabels([t.replace("test ", "") for t, _ in present])
-        ax.set_title(f"{env}: test-split metrics of the final models (95% CI over seeds)")
-        ax.set_xlabel("metric")
-        ax.set_ylabel(_NLL_UNIT)
-        ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize="small", ncol=max(1, len(conds) // 8))
+        fig = Figure(figsize=(3.6 * len(present) + 1.6, max(3.0, 0.32 * len(conds) + 1.8)))
+        axes = fig.subplots(1, len(present), sharey=True, squeeze=False)[0]
+        ys = list(range(len(conds)))
+        colors = [f"C{i % 10}" for i in ys]
+        for ax, (title, key) in zip(axes, present):
+            means = [c.stats[key][0] for c in conds]
+            errs = [0.0 if math.isnan(c.stats[key][1]) else c.stats[key][1] for c in conds]
+            ax.barh(ys, means, xerr=errs, capsize=3, color=colors, height=0.7)
+            ax.axvline(0.0, color="black", linewidth=0.6)
+            ax.set_title(title.replace("test ", ""))
+            ax.set_xlabel(_NLL_UNIT)
+            ax.grid(alpha=0.3, axis="x")
+        axes[0].set_yticks(ys)
+        axes[0].set_yticklabels([c.label for c in conds])
+        axes[0].invert_yaxis()  # first condition on top, as in the table
+        n = sorted({c.stats[k][2] for c in conds for _, k in present} - {0})
+        spread = (
+            "one seed each, no CI"
+            if n == [1]
+            else f"bars: mean over {n[0] if len(n) == 1 else f'{n[0]}-{n[-1]}'} seeds, "
+            "whiskers: 95% CI"
+        )
+        fig.suptitle(f"{env}: test-split NLL of the final models ({spread}; lower is better)")
         fig.tight_layout()
         paths.append(_save(fig, out_dir / f"test_metrics_{_slug(env)}.png"))
     return paths

@@ -3,7 +3,7 @@
 env: lunar_lander         # environment id understood by torchrl_bv.data
 
 dataset:
-  path: null              # dataset directory; null = <cache_dir>/<env>-n<size>-s<seed>-<hash of the operator>
+  path: null              # an existing dataset directory; null = <cache_dir>/<env>-n<size>-s<seed>-<operator hash>, collected when absent
   cache_dir: ${oc.env:TORCHRL_BV_CACHE,'~/.cache/torchrl_bv'}  # where collected datasets are cached
   size: 70394             # transitions collected when the dataset is absent (whole episodes kept)
   seed: 0                 # seed of the collection (environment resets and operator noise)

@@ -4,7 +4,7 @@
 env: predator_prey        # environment id understood by torchrl_bv.data
 
 dataset:
-  path: null              # dataset directory; null = <cache_dir>/<env>-n<size>-s<seed>-<hash of the operator>
+  path: null              # an existing dataset directory; null = <cache_dir>/<env>-n<size>-s<seed>-<operator hash>, collected when absent
   cache_dir: ${oc.env:TORCHRL_BV_CACHE,'~/.cache/torchrl_bv'}  # where collected datasets are cached
   size: 30000             # environment steps collected when the dataset is absent
   seed: 0                 # seed of the collection (environment resets)

@@ -3,7 +3,7 @@
 model:                    # one world model per agent group, evaluated together
   _target_: torchrl_bv.modules.MultiGroupWorldModel
   _convert_: all          # pass the groups as a plain dict of models
-  groups:
+  groups:                 # agent group -> its world model (torchrl key prefix)
     adversary:            # the 3 predators, each with its own network
       _target_: torchrl_bv.modules.GaussianWorldModel
       observation_dim: 16  # per predator: own velocity, position, obstacles, others
@@ -12,9 +12,9 @@ model:                    # one world model per agent group, evaluated together
       n_agents: 3         # predators
       discrete_actions: true  # actions are move indices, one-hot encoded inside
       hidden_sizes: [100, 100, 100]  # 3 hidden layers x 100 units
-      activation_class:
+      activation_class:   # activation after each hidden layer
         _target_: hydra.utils.get_class
-        path: torch.nn.ReLU  # activation after each hidden layer
+        path: torch.nn.ReLU  # any torch.nn.Module class, e.g. torch.nn.Tanh
     agent:                # the prey
       _target_: torchrl_bv.modules.GaussianWorldModel
       observation_dim: 14  # the prey sees no other prey
