@@ -96,3 +96,13 @@ def test_nothing_finished_nothing_saved(tmp_path):
             tmp_path / "human", config=KeyboardPilotConfig(fps=0), on_step=person, progress=False
         )
     assert os.listdir(tmp_path) == []
+
+
+def test_no_display_is_refused_before_anything_is_recorded(tmp_path, monkeypatch):
+    # Without a display SDL silently falls back to its invisible "offscreen" driver; nobody
+    # could fly that. Simulated here so that no real window opens on a desktop either.
+    monkeypatch.setattr(pygame.display, "get_driver", lambda: "offscreen")
+    out = tmp_path / "kb"
+    with pytest.raises(CollectionError, match="no display to open the keyboard window"):
+        collect_lunar_lander_keyboard(out, size=10, progress=False)
+    assert not out.exists()

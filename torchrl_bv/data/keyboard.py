@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 from torchrl_bv.data.errors import CollectionError
 from torchrl_bv.data.keys import KEYS
-from torchrl_bv.data.operators.keyboard import KeyboardPilot, KeyboardPilotConfig
+from torchrl_bv.data.operators.keyboard import KeyboardPilot, KeyboardPilotConfig, NoDisplayError
 from torchrl_bv.data.schema import ENV_SCHEMAS
 from torchrl_bv.data.storage import DatasetMetadata, check_writable, save_dataset
 
@@ -88,8 +88,12 @@ def collect_lunar_lander_keyboard(
     episodes: list[TensorDictBase] = []
     current: list[TensorDictBase] = []
     total, step = 0, 0
+    try:
+        pilot.open()
+    except NoDisplayError as err:
+        env.close()
+        raise CollectionError(path, str(err)) from None
     bar = tqdm(desc="keyboard", unit="transition", disable=not progress)
-    pilot.open()
     try:
         td = env.reset()
         while not pilot.stop_requested and (size is None or total < size):

@@ -24,6 +24,7 @@ Examples:
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,13 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_bv.data.keys import KEYS
 
 __all__ = ["KeyboardPilot", "KeyboardPilotConfig"]
+
+
+_HEADLESS_DRIVERS = ("offscreen", "dummy")
+
+
+class NoDisplayError(RuntimeError):
+    """The keyboard window cannot be shown: there is no display."""
 
 
 @dataclass
@@ -98,6 +106,16 @@ class KeyboardPilot(TensorDictModuleBase):
         import pygame
 
         pygame.display.init()
+        driver = pygame.display.get_driver()
+        if driver in _HEADLESS_DRIVERS and os.environ.get("SDL_VIDEODRIVER") != driver:
+            # SDL falls back to an invisible window when there is no display: a session
+            # nobody can see would record a crash per episode as if a person had flown it.
+            pygame.display.quit()
+            raise NoDisplayError(
+                f"no display to open the keyboard window on (SDL chose the {driver!r} video "
+                "driver); run it on a desktop, or set SDL_VIDEODRIVER=dummy to drive it with "
+                "injected events"
+            )
         size = (round(600 * self.config.window_scale), round(400 * self.config.window_scale))
         self._screen = pygame.display.set_mode(size)
         pygame.display.set_caption(self.config.caption)
