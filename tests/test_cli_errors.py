@@ -159,9 +159,33 @@ def test_corrupt_dataset_and_nan(cli, tmp_path, datasets):
     assert not (tmp_path / "run").exists()
 
 
-def test_optimizer_target_refused_before_collecting(cli, tmp_path):
-    status, _, err = cli("train", "optimizer._target_=torch.optim.Adam", "hydra.run.dir=run")
-    _one_line_error(status, err, "optimizer._target_", "torchrl_bv.optim.TAdam")
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (
+            ["optimizer._target_=torch.nn.Linear"],
+            ["optimizer._target_: expected a torch.optim.Optimizer class, got 'torch.nn.Linear'"],
+        ),
+        (["optimizer._target_=no.such.Optim"], ["optimizer._target_: cannot import"]),
+        (  # the twins need an element-wise optimiser
+            ["optimizer._target_=torch.optim.LBFGS"],
+            ["optimizer._target_: the twins", "torch.optim.Adam", "got 'torch.optim.LBFGS'"],
+        ),
+        (
+            ["recipe=lunar_lander/mean", "optimizer._target_=torch.optim.LBFGS"],
+            ["optimizer._target_=torch.optim.LBFGS: optimizer_class must step without a closure"],
+        ),
+        (
+            ["optimizer._target_=torch.optim.Adam", "+optimizer.k_dof=inf"],
+            ["optimizer.k_dof: torch.optim.Adam has no option 'k_dof'", "~optimizer.k_dof"],
+        ),
+        (["optimizer.lr=-1"], ["optimizer: invalid options of torchrl_bv.optim.TAdam", "lr"]),
+        (["meta.optimizer._target_=torch.optim.Adam"], ["meta.optimizer: the meta-policy"]),
+    ],
+)
+def test_optimizer_refused_before_collecting(cli, tmp_path, args, needles):
+    status, _, err = cli("train", *args, "hydra.run.dir=run")
+    _one_line_error(status, err, *needles)
     assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
 
 

@@ -16,6 +16,7 @@ from torchrl_bv.meta import (
 )
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss, MeanNLLLoss, SPMOLoss
+from torchrl_bv.optim import TAdam
 
 
 def _single(n, seed=0):
@@ -304,14 +305,21 @@ def test_invalid_arguments():
         TwinMetaOptimizer(IDMOLoss(multi), meta, policy=BetaMetaPolicy({"alpha_agent": (0, 1)}))
 
 
-@pytest.mark.parametrize("case", ["single-idmo", "multi-idmo"])
-def test_state_dict_resume_equals_uninterrupted(case):
+@pytest.mark.parametrize(
+    ("case", "optimizer_class"),
+    [("single-idmo", TAdam), ("multi-idmo", TAdam), ("single-idmo", torch.optim.AdamW)],
+)
+def test_state_dict_resume_equals_uninterrupted(case, optimizer_class):
     make_data, make_model, _, _ = CASES[case]
     train, val = make_data(96), make_data(32, 1)
 
     def make():
         return TwinMetaOptimizer(
-            IDMOLoss(make_model(train)), WeightedMeanWorst(0.7), lr=1e-2, meta_lr=1e-2
+            IDMOLoss(make_model(train)),
+            WeightedMeanWorst(0.7),
+            lr=1e-2,
+            meta_lr=1e-2,
+            optimizer_class=optimizer_class,
         )
 
     full = make()
@@ -407,3 +415,129 @@ def test_batched_twins_built_under_no_grad_train_every_parameter():
     after = twins.twin_params
     for key in before.keys(include_nested=True, leaves_only=True):
         assert not torch.equal(before[key], after[key]), key
+
+
+TORCH_OPTIMIZERS = {
+    "adam": (torch.optim.Adam, {}),
+    "adamw-amsgrad": (torch.optim.AdamW, {"weight_decay": 0.1, "amsgrad": True}),
+    "sgd-nesterov": (torch.optim.SGD, {"momentum": 0.9, "nesterov": True}),
+    "nadam": (torch.optim.NAdam, {}),
+    "rmsprop-centered": (torch.optim.RMSprop, {"centered": True, "momentum": 0.5}),
+}
+
+
+@pytest.mark.parametrize(
+    ("case", "vectorize", "optimizer"),
+    [("single-idmo", "auto", name) for name in TORCH_OPTIMIZERS]
+    + [("multi-idmo", "auto", "adam"), ("single-idmo", "vmap", "adam")],
+)
+def test_twins_with_a_torch_optimizer_equal_two_sequential_trainings(case, vectorize, optimizer):
+    make_data, make_model, loss_cls, ranges = CASES[case]
+    optimizer_class, kwargs = TORCH_OPTIMIZERS[optimizer]
+    train, val = make_data(160, 0), make_data(48, 1)
+    meta = WeightedMeanWorst(0.5)
+    model = make_model(train)
+    reference = [copy.deepcopy(model), copy.deepcopy(model)]
+    policy = BetaMetaPolicy(ranges)
+    twins = TwinMetaOptimizer(
+        loss_cls(model),
+        meta,
+        policy=policy,
+        lr=3e-3,
+        batch_size=32,
+        meta_lr=0.0,
+        vectorize=vectorize,
+        optimizer_class=optimizer_class,
+        optimizer_kwargs=kwargs,
+    )
+    assert type(twins.optimizer) is optimizer_class
+    # Reference: two separate models, each with its own torch optimiser, the same batches.
+    refs = [optimizer_class(m.parameters(), lr=3e-3, **kwargs) for m in reference]
+    ref_losses = [loss_cls(m) for m in reference]
+    for _ in range(3):
+        state = twins.generator.get_state()
+        stats = twins.train_epoch(train, val)
+        gen = torch.Generator().set_state(state)
+        values = [policy.mean().detach(), policy.sample(generator=gen)]
+        batches = train[torch.randperm(160, generator=gen)].split(32)
+        for i in (0, 1):
+            kwargs_i = dict(zip(policy.names, values[i]))
+            _sequential_epoch(reference[i], ref_losses[i], kwargs_i, refs[i], batches)
+        assert stats["meta_base"] == pytest.approx(meta(reference[0], val), rel=1e-5)
+        assert stats["meta_sample"] == pytest.approx(meta(reference[1], val), rel=1e-5)
+        winner = int(stats["winner_sample"])
+        assert winner == int(stats["meta_sample"] <= stats["meta_base"])
+        for (name, p), q in zip(model.named_parameters(), reference[winner].parameters()):
+            torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+            for i in (0, 1):
+                torch.testing.assert_close(twins.twin_params[tuple(name.split("."))][i], q)
+        # Both twins now hold the winner's optimiser state, slice for slice.
+        ref_state = refs[winner].state_dict()["state"]
+        for index, (name, p) in enumerate(twins.twins.canonical().items()):
+            stacked = twins.optimizer.state[_leaf(twins, name)]
+            for key, value in ref_state[index].items():
+                if value.dim() == 0:  # the step count, shared by both twins
+                    torch.testing.assert_close(stacked[key], value)
+                    continue
+                for i in (0, 1):
+                    got = stacked[key].view(2, *p.shape[1:])[i]
+                    torch.testing.assert_close(got, value, rtol=1e-4, atol=1e-5)
+        reference[1 - winner].load_state_dict(reference[winner].state_dict())
+        refs[1 - winner].load_state_dict(copy.deepcopy(refs[winner].state_dict()))
+
+
+def _leaf(twins, name):
+    """The optimiser's stacked leaf of a model parameter (the batched twins may view it)."""
+    view = twins.twins.canonical()[name]
+    for leaf in twins.optimizer.param_groups[0]["params"]:
+        if leaf.data_ptr() == view.data_ptr() and leaf.numel() == view.numel():
+            return leaf
+    raise AssertionError(name)
+
+
+def test_optimizer_class_is_validated():
+    train = _single(16)
+    model = _single_model(train)
+    meta = WeightedMeanWorst(0.5)
+
+    class MyAdam(torch.optim.Adam):  # a subclass may change the update: refused
+        pass
+
+    for bad in (torch.optim.LBFGS, torch.optim.SparseAdam, MyAdam):
+        with pytest.raises(ValueError, match="optimizer_class must be element-wise.*Adam"):
+            TwinMetaOptimizer(IDMOLoss(model), meta, optimizer_class=bad)
+    for bad in (torch.nn.Linear, "torch.optim.Adam", torch.optim.Adam([torch.zeros(1)])):
+        for trainer in (TwinMetaOptimizer, FixedAlphaTrainer):
+            with pytest.raises(ValueError, match="optimizer_class must be a torch.optim.Opt"):
+                trainer(IDMOLoss(model), meta, optimizer_class=bad)
+    with pytest.raises(ValueError, match="optimizer_kwargs: torch.optim.Adam refused"):
+        TwinMetaOptimizer(
+            IDMOLoss(model), meta, optimizer_class=torch.optim.Adam, optimizer_kwargs={"k_dof": 1}
+        )
+    with pytest.raises(ValueError, match="optimizer_class must step without a closure"):
+        FixedAlphaTrainer(IDMOLoss(model), optimizer_class=torch.optim.LBFGS)
+    # The fixed-alpha trainer takes any optimiser, e.g. one that is not element-wise.
+    fixed = FixedAlphaTrainer(IDMOLoss(model), optimizer_class=MyAdam)
+    assert type(fixed.optimizer) is MyAdam
+
+
+def test_fixed_alpha_trainer_with_a_torch_optimizer_equals_hand_written_loop():
+    train, val = _single(96), _single(32, 1)
+    model = _single_model(train)
+    reference = copy.deepcopy(model)
+    trainer = FixedAlphaTrainer(
+        IDMOLoss(model, alpha=0.3),
+        lr=1e-2,
+        optimizer_class=torch.optim.Rprop,
+        optimizer_kwargs={"etas": (0.4, 1.3)},
+    )
+    ref_opt = torch.optim.Rprop(reference.parameters(), lr=1e-2, etas=(0.4, 1.3))
+    ref_loss = IDMOLoss(reference, alpha=0.3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        trainer.train_epoch(train, val)
+        batches = train[torch.randperm(96, generator=gen)].split(64)
+        _sequential_epoch(reference, ref_loss, {}, ref_opt, batches)
+    for p, q in zip(model.parameters(), reference.parameters()):
+        torch.testing.assert_close(p, q)
+    assert not torch.equal(next(model.parameters()), next(_single_model(train).parameters()))

@@ -60,3 +60,38 @@ def test_recipe_runs_end_to_end(cli, tmp_path, datasets, env, method):
     assert sum(results["split_sizes"].values()) == len(
         __import__("torchrl_bv.data", fromlist=["x"]).load_dataset(datasets[env])
     )
+
+
+@pytest.mark.parametrize(
+    "method,target,fingerprint",
+    [
+        ("idmo_mo", "torch.optim.Adam", "torch.optim.adam.Adam"),
+        ("mean", "torch.optim.Rprop", "torch.optim.rprop.Rprop"),  # not element-wise: fixed alpha
+    ],
+)
+def test_optimizer_swapped_from_the_command_line(
+    cli, tmp_path, datasets, method, target, fingerprint
+):
+    import torch
+
+    from torchrl_bv.trainers import CHECKPOINT_NAME
+
+    run_dir = tmp_path / "run"
+    args = (
+        "train",
+        f"recipe=lunar_lander/{method}",
+        "profile=smoke",
+        f"dataset.path={datasets['lunar_lander']}",
+    )
+    status, _, err = cli(*args, f"optimizer._target_={target}", f"hydra.run.dir={run_dir}")
+    assert status == 0, err
+    assert OmegaConf.load(run_dir / "config.yaml").optimizer._target_ == target
+    results = json.loads((run_dir / "results.json").read_text())
+    assert all(math.isfinite(results["test"][k]) for k in TEST_KEYS)
+    checkpoint = torch.load(run_dir / "checkpoints" / CHECKPOINT_NAME, weights_only=True)
+    assert checkpoint["fingerprint"]["optimizer"] == fingerprint
+    # The same run with the default t-Adam trains another model.
+    status, _, err = cli(*args, f"hydra.run.dir={tmp_path / 'tadam'}")
+    assert status == 0, err
+    tadam = json.loads((tmp_path / "tadam" / "results.json").read_text())
+    assert tadam["test"]["nll_mean"] != results["test"]["nll_mean"]

@@ -29,7 +29,7 @@ def _data(n, seed):
 TRAIN, VAL = _data(96, 0), _data(32, 1)
 
 
-def _twins(hidden=8, seed=0):
+def _twins(hidden=8, seed=0, **kwargs):
     torch.manual_seed(seed)
     model = GaussianWorldModel(2, 1, hidden_sizes=(hidden,)).fit_normalizer(TRAIN)
     return TwinMetaOptimizer(
@@ -40,6 +40,7 @@ def _twins(hidden=8, seed=0):
         meta_lr=5e-2,
         batch_size=32,
         seed=seed,
+        **kwargs,
     )
 
 
@@ -144,6 +145,9 @@ def test_checkpoint_of_another_model_or_recipe_is_refused(tmp_path):
     fixed = FixedAlphaTrainer(MeanNLLLoss(_twins().world_model))
     with pytest.raises(CheckpointError, match="trainer"):
         fit(fixed, TRAIN, VAL, epochs=2, config={"recipe": "lunar_lander"}, **kwargs)
+    adam = _twins(optimizer_class=torch.optim.Adam)
+    with pytest.raises(CheckpointError, match="optimizer: 'torchrl_bv.optim.tadam.TAdam' != "):
+        fit(adam, TRAIN, VAL, epochs=2, config={"recipe": "lunar_lander"}, **kwargs)
     # resume=False starts afresh and overwrites the checkpoint.
     fit(_twins(hidden=16), TRAIN, VAL, epochs=1, resume=False, **kwargs)
 

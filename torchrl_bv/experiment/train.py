@@ -16,11 +16,12 @@ broken command leaves nothing behind.
 
 from __future__ import annotations
 
+import inspect
 import logging
 import shutil
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -28,6 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_bv.experiment.build import build, check_horizon, validate_config
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.experiment.rundir import RunDirectory
+from torchrl_bv.optim import TAdam
 
 __all__ = ["train_task", "IGNORED_ON_RESUME"]
 
@@ -186,43 +188,102 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
 TADAM = "torchrl_bv.optim.TAdam"
 
 
-def _tadam_options(name: str, node: DictConfig) -> tuple[float, dict[str, Any]]:
-    """``(lr, other t-Adam options)`` of an optimiser node; the trainers are built on t-Adam."""
+class OptimizerOptions(NamedTuple):
+    """An optimiser node of the recipe, checked: ``(class, lr, other keyword arguments)``."""
+
+    optimizer_class: type[torch.optim.Optimizer]
+    lr: float
+    kwargs: dict[str, Any]
+
+
+def _optimizer_class(name: str, target: Any, stacked: bool) -> type[torch.optim.Optimizer]:
+    from hydra.utils import get_class
+
+    from torchrl_bv.meta._optim import ELEMENTWISE, check_optimizer_class, public_name
+
+    hydra_log = logging.getLogger("hydra.utils")
+    disabled, hydra_log.disabled = hydra_log.disabled, True  # it logs the error over lines
+    try:
+        cls = get_class(str(target))
+    except Exception:  # Hydra raises ImportError/ValueError/... for a bad path
+        raise ConfigError(
+            f"{name}._target_: cannot import {target!r}; expected the dotted path of a "
+            "torch.optim.Optimizer class, e.g. torch.optim.Adam."
+        ) from None
+    finally:
+        hydra_log.disabled = disabled
+    if not issubclass(cls, torch.optim.Optimizer):
+        raise ConfigError(
+            f"{name}._target_: expected a torch.optim.Optimizer class, got {target!r}."
+        )
+    if stacked and cls not in ELEMENTWISE:
+        accepted = ", ".join(public_name(c) for c in ELEMENTWISE)
+        raise ConfigError(
+            f"{name}._target_: the twins of a meta-optimised method are stepped as one stacked "
+            f"learner and need an element-wise optimiser ({accepted}), got {target!r}."
+        )
+    try:
+        check_optimizer_class(cls, stacked=False)
+    except ValueError as err:
+        raise ConfigError(f"{name}._target_={target}: {err}.") from None
+    return cls
+
+
+def _unknown_options(cls: type, options: dict[str, Any]) -> list[str]:
+    parameters = inspect.signature(cls.__init__).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        return []
+    return sorted(set(options) - set(parameters) | ({"params"} & set(options)))
+
+
+def _optimizer_node(name: str, node: DictConfig, stacked: bool) -> OptimizerOptions:
+    """The optimiser class of ``node._target_`` and its options (``lr`` apart), checked."""
+    from torchrl_bv.meta._optim import make_optimizer
+
     options = OmegaConf.to_container(node, resolve=True)
     assert isinstance(options, dict)
     target = options.pop("_target_", TADAM)
     options.pop("_partial_", None)
-    if target != TADAM:
+    cls = _optimizer_class(name, target, stacked)
+    unknown = _unknown_options(cls, options)
+    if unknown:
+        drop = " ".join(f"~{name}.{k}" for k in unknown)
         raise ConfigError(
-            f"{name}._target_: the trainers step the twin learners with {TADAM} (one stacked "
-            f"optimiser for both twins); got {target!r}. Tune it with {name}.lr, {name}.k_dof, "
-            f"{name}.betas, ..."
+            f"{name}.{unknown[0]}: {target} has no option {unknown[0]!r} (remove "
+            f"{'it' if len(unknown) == 1 else 'them'} with {drop})."
         )
     lr = options.pop("lr", 1e-4)
     try:
-        from torchrl_bv.optim import TAdam
-
-        TAdam([torch.nn.Parameter(torch.zeros(1))], lr=lr, **options)
+        make_optimizer(
+            cls, [torch.nn.Parameter(torch.zeros(2, 1))], lr=lr, kwargs=options, stacked=stacked
+        )
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{name}: invalid t-Adam options ({err})") from None
-    return float(lr), options
+        raise ConfigError(f"{name}: invalid options of {target} ({err})") from None
+    return OptimizerOptions(cls, float(lr), options)
 
 
-def _optimizer_options(cfg: DictConfig) -> dict[str, tuple[float, dict[str, Any]]]:
-    """The checked t-Adam options of the model's and (with ``method.meta``) the policy's."""
-    options = {"optimizer": _tadam_options("optimizer", cfg.optimizer)}
+def _optimizer_options(cfg: DictConfig) -> dict[str, OptimizerOptions]:
+    """The checked options of the model's optimiser and (``method.meta``) the policy's.
+
+    The model's optimiser is any ``torch.optim.Optimizer`` (an element-wise one for the
+    twins of ``method.meta``); the meta-policy is always stepped by t-Adam, only its ``lr``
+    is configurable.
+    """
+    options = {"optimizer": _optimizer_node("optimizer", cfg.optimizer, bool(cfg.method.meta))}
     if cfg.method.meta:
-        options["meta.optimizer"] = _tadam_options("meta.optimizer", cfg.meta.optimizer)
-        if options["meta.optimizer"][1]:
+        meta = _optimizer_node("meta.optimizer", cfg.meta.optimizer, stacked=False)
+        if meta.optimizer_class is not TAdam or meta.kwargs:
             raise ConfigError(
-                f"meta.optimizer: only lr is configurable for the meta-policy, got "
-                f"{sorted(options['meta.optimizer'][1])}."
+                f"meta.optimizer: the meta-policy is stepped by {TADAM} and only "
+                f"meta.optimizer.lr is configurable, got _target_="
+                f"{cfg.meta.optimizer.get('_target_', TADAM)} and {sorted(meta.kwargs)}."
             )
+        options["meta.optimizer"] = meta
     return options
 
 
 def _build_components(
-    cfg: DictConfig, splits: Any, optimizers: dict[str, tuple[float, dict[str, Any]]]
+    cfg: DictConfig, splits: Any, optimizers: dict[str, OptimizerOptions]
 ) -> dict[str, Any]:
     from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer
 
@@ -230,11 +291,12 @@ def _build_components(
     model.fit_normalizer(splits.train)
     loss = build("loss", cfg.loss, model)
     meta_objective = build("meta_objective", cfg.meta_objective)
-    lr, optimizer_kwargs = optimizers["optimizer"]
+    model_optimizer = optimizers["optimizer"]
     common = {
-        "lr": lr,
+        "lr": model_optimizer.lr,
         "batch_size": int(cfg.train.batch_size),
-        "optimizer_kwargs": optimizer_kwargs,
+        "optimizer_class": model_optimizer.optimizer_class,
+        "optimizer_kwargs": model_optimizer.kwargs,
         "seed": int(cfg.seed),
         "drop_last": bool(cfg.train.drop_last),
     }
@@ -244,7 +306,7 @@ def _build_components(
                 loss,
                 meta_objective,
                 policy=build("meta.policy", cfg.meta.policy),
-                meta_lr=optimizers["meta.optimizer"][0],
+                meta_lr=optimizers["meta.optimizer"].lr,
                 entropy_coef=float(cfg.meta.entropy_coef),
                 warmup_epochs=int(cfg.meta.warmup_epochs),
                 **common,

@@ -12,6 +12,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, column_stats
+from torchrl_bv.meta._optim import check_optimizer_class, make_optimizer
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.optim import TAdam
 
@@ -29,9 +30,9 @@ class FixedAlphaTrainer(EpochTrainerBase):
     """Trains one world model with the loss's own, fixed ``alpha``/``beta``.
 
     The baselines of the reference experiments (Mean, Worst, fixed IDMO/SPMO) run through
-    the same epoch loop, batch order, t-Adam optimiser, statistics and checkpoints as
-    :class:`~torchrl_bv.meta.TwinMetaOptimizer`, so comparisons are like for like; only the
-    twin and policy machinery is absent. The model is trained directly (no vmap).
+    the same epoch loop, batch order, optimiser (t-Adam by default), statistics and
+    checkpoints as :class:`~torchrl_bv.meta.TwinMetaOptimizer`, so comparisons are like for
+    like; only the twin and policy machinery is absent. The model is trained directly (no vmap).
 
     Args:
         loss_module: any :mod:`torchrl_bv.objectives` loss.
@@ -39,9 +40,11 @@ class FixedAlphaTrainer(EpochTrainerBase):
             ``val_meta`` each epoch (it does not influence training).
 
     Keyword Args:
-        lr: t-Adam learning rate. Defaults to ``1e-4``.
+        lr: learning rate of the optimiser. Defaults to ``1e-4``.
         batch_size: mini-batch size. Defaults to ``64``.
-        optimizer_kwargs: extra :class:`~torchrl_bv.optim.TAdam` options.
+        optimizer_class: any :class:`torch.optim.Optimizer` subclass that takes ``lr`` and
+            steps without a closure (not LBFGS). Defaults to :class:`~torchrl_bv.optim.TAdam`.
+        optimizer_kwargs: extra options of ``optimizer_class`` (besides ``lr``).
         seed: seed of the batch order. Defaults to ``0``.
         drop_last: drop an incomplete last mini-batch. Defaults to ``False``.
         val_statistics: also log the validation NLL mean/worst.
@@ -72,6 +75,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
         *,
         lr: float = 1e-4,
         batch_size: int = 64,
+        optimizer_class: type[torch.optim.Optimizer] = TAdam,
         optimizer_kwargs: dict[str, Any] | None = None,
         seed: int = 0,
         drop_last: bool = False,
@@ -87,7 +91,14 @@ class FixedAlphaTrainer(EpochTrainerBase):
             drop_last=drop_last,
             val_statistics=val_statistics,
         )
-        self.optimizer = TAdam(self.world_model.parameters(), lr=self.lr, **self.optimizer_kwargs)
+        self.optimizer_class = check_optimizer_class(optimizer_class, stacked=False)
+        self.optimizer = make_optimizer(
+            self.optimizer_class,
+            self.world_model.parameters(),
+            lr=self.lr,
+            kwargs=self.optimizer_kwargs,
+            stacked=False,
+        )
 
     def _train_epoch(
         self, train_data: TensorDictBase, val_data: TensorDictBase | None

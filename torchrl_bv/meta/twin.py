@@ -12,6 +12,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, _non_negative_float
+from torchrl_bv.meta._optim import check_optimizer_class, copy_learner_state_, make_optimizer
 from torchrl_bv.meta._twins import coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.policy import BetaMetaPolicy
@@ -27,13 +28,13 @@ class TwinMetaOptimizer(EpochTrainerBase):
 
     Each call of :meth:`train_epoch` follows DESIGN.md section 3 exactly:
 
-    1. both twins start equal (parameters *and* t-Adam state);
+    1. both twins start equal (parameters *and* optimiser state);
     2. the *base* twin trains one epoch with the policy mean :math:`\bar\alpha`, the
        *sample* twin with :math:`\alpha \sim \pi`, on the same mini-batches in the same
        order. The twins are one stacked parameter set (leading dimension 2) trained in one
        pass (agent-batched copies of the model, or :func:`torch.vmap`; see ``vectorize``)
-       and one :class:`~torchrl_bv.optim.TAdam` with ``stacked_dims=1``, so a step is two
-       independent t-Adam steps;
+       and one :class:`~torchrl_bv.optim.TAdam` with ``stacked_dims=1`` (or another
+       element-wise ``optimizer_class``), so a step is two independent optimiser steps;
     3. the meta-objective scores both on the validation data:
        :math:`\Delta L = L(\theta_{sample}) - L(\theta_{base})`;
     4. the meta-policy takes one REINFORCE step on
@@ -59,10 +60,14 @@ class TwinMetaOptimizer(EpochTrainerBase):
             ``"beta"`` (SPMO), or one ``"alpha_<group>"`` per agent group of a
             multi-group model (each group trained with its own alpha). Defaults to
             ``BetaMetaPolicy({"alpha": (0, 1)})``.
-        lr: t-Adam learning rate of the world model. Defaults to ``1e-4``.
+        lr: learning rate of the world model's optimiser. Defaults to ``1e-4``.
         meta_lr: t-Adam learning rate of the meta-policy. Defaults to ``1e-4``.
         batch_size: mini-batch size. Defaults to ``64``.
-        optimizer_kwargs: extra :class:`~torchrl_bv.optim.TAdam` options of the model.
+        optimizer_class: the world model's optimiser, stepping both twins as one stacked
+            learner, so it must be element-wise: :class:`~torchrl_bv.optim.TAdam` (default,
+            with ``stacked_dims=1``) or one of ``torch.optim.Adam``, ``AdamW``, ``SGD``,
+            ``RMSprop``, ``Adamax``, ``NAdam``, ``RAdam``, ``Adagrad``.
+        optimizer_kwargs: extra options of ``optimizer_class`` (besides ``lr``).
         entropy_coef: weight of the policy-entropy bonus. Defaults to ``0.0``.
         warmup_epochs: epochs during which the policy does not move (the twins still
             train and the winner is still kept). Defaults to ``0``.
@@ -106,6 +111,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         lr: float = 1e-4,
         meta_lr: float = 1e-4,
         batch_size: int = 64,
+        optimizer_class: type[torch.optim.Optimizer] = TAdam,
         optimizer_kwargs: dict[str, Any] | None = None,
         entropy_coef: float = 0.0,
         warmup_epochs: int = 0,
@@ -145,6 +151,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
             or warmup_epochs < 0
         ):
             raise ValueError(f"warmup_epochs must be an int >= 0, got {warmup_epochs!r}")
+        self.optimizer_class = check_optimizer_class(optimizer_class, stacked=True)
         self.policy = policy
         self.meta_lr = _non_negative_float("meta_lr", meta_lr)
         self.entropy_coef = _non_negative_float("entropy_coef", entropy_coef)
@@ -153,8 +160,12 @@ class TwinMetaOptimizer(EpochTrainerBase):
 
         self.twins = make_twins(self.world_model, loss_module, list(policy.names), vectorize)
         self.vectorize = type(self.twins).__name__
-        self.optimizer = TAdam(
-            self.twins.parameters(), lr=self.lr, stacked_dims=1, **self.optimizer_kwargs
+        self.optimizer = make_optimizer(
+            self.optimizer_class,
+            self.twins.parameters(),
+            lr=self.lr,
+            kwargs=self.optimizer_kwargs,
+            stacked=True,
         )
         # [2, n]: the values the base and the sample twin train with in the current epoch.
         self.epoch_hyperparameters = torch.stack([policy.mean().detach()] * 2)
@@ -173,7 +184,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
     @torch.no_grad()
     def _copy_twin(self, src: int, dst: int) -> None:
         self.twins.copy(src, dst)
-        self.optimizer.copy_learner_(src, dst)
+        copy_learner_state_(self.optimizer, src, dst)
 
     # ----------------------------------------------------------------- epoch
     def _train_epoch(

@@ -2,8 +2,8 @@
 # Read it as the setup table of the study; every value can be overridden on the command line
 # (`torchrl-bv train train.epochs=50 optimizer.lr=3e-4`), and the model, loss, meta-policy and
 # meta-objective `_target_` nodes can be replaced by any class with a compatible signature
-# (`model.activation_class.path=torch.nn.Tanh`, `loss._target_=my_pkg.MyLoss`). The optimisers
-# stay t-Adam (both twins are one stacked t-Adam); `optimizer.k_dof=inf` gives Adam's moments.
+# (`model.activation_class.path=torch.nn.Tanh`, `loss._target_=my_pkg.MyLoss`), and so can the
+# model's optimiser (`optimizer._target_=torch.optim.Adam`, see below).
 defaults:
   - _bv_train_schema      # typed schema (torchrl_bv.experiment.schema): wrong types are refused
   - _self_
@@ -22,17 +22,21 @@ split:
   by: episode             # episode: whole episodes per split (open-loop windows never straddle); transition: random transitions
   seed: ${seed}           # seed of the split permutation
 
-optimizer:                # world-model optimiser (the twins are trained as one stacked t-Adam)
-  _target_: torchrl_bv.optim.TAdam  # t-Adam, Student-t robust Adam (Ilboudo et al., 2020)
+# World-model optimiser: `_target_` is a torch.optim.Optimizer class, the other keys are its
+# keyword arguments (add some with `+`: `+optimizer.k_dof=inf` is t-Adam with Adam's first
+# moment, `+optimizer.weight_decay=0.01`). The twins of a meta-optimised method are stepped as
+# one stacked learner, so there it must be element-wise: t-Adam or torch.optim's Adam, AdamW,
+# SGD, RMSprop, Adamax, NAdam, RAdam, Adagrad; the fixed-alpha methods take any optimiser.
+optimizer:                # world-model optimiser (swap it: optimizer._target_=torch.optim.Adam)
+  _target_: torchrl_bv.optim.TAdam  # t-Adam, Student-t robust Adam (Ilboudo et al., 2020), k_dof=1
   lr: 1.0e-4              # model learning rate
-  k_dof: 1.0              # degrees-of-freedom scale of the Student-t first moment (inf = Adam)
 
 meta:                     # meta-optimisation of alpha (only used when method.meta is true)
   policy:                 # Beta meta-policy over alpha, concentrations from a 1x100 ReLU network
     _target_: torchrl_bv.meta.BetaMetaPolicy
     init_mean: 0.5        # initial alpha-bar = E[pi]
     hidden_size: 100      # units of the hidden layer
-  optimizer:              # meta-policy optimiser
+  optimizer:              # meta-policy optimiser (always t-Adam; only lr can be changed)
     _target_: torchrl_bv.optim.TAdam
     lr: 1.0e-4            # meta learning rate
   entropy_coef: 0.0       # weight of an entropy bonus of the meta-policy (0 in the reference)

@@ -70,7 +70,7 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> dict[str, str]:
-    """What a checkpoint must agree on to be resumed: trainer, loss, model, policy, config.
+    """What a checkpoint must agree on to be resumed: trainer, optimiser, model, config...
 
     Args:
         trainer: a :class:`~torchrl_bv.meta.TwinMetaOptimizer` or
@@ -88,9 +88,12 @@ def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> di
         >>> from torchrl_bv.objectives import MeanNLLLoss
         >>> trainer = FixedAlphaTrainer(MeanNLLLoss(GaussianWorldModel(2, 1, hidden_sizes=(4,))))
         >>> sorted(run_fingerprint(trainer, {"env": "lunar_lander"}))
-        ['config', 'loss', 'model', 'policy', 'trainer']
+        ['config', 'loss', 'model', 'optimizer', 'policy', 'trainer']
+        >>> run_fingerprint(trainer)["optimizer"]
+        'torchrl_bv.optim.tadam.TAdam'
     """
     model: nn.Module = trainer.world_model
+    optimizer = trainer.optimizer
     shapes = [(name, tuple(t.shape)) for name, t in model.state_dict().items()]
     policy = getattr(trainer, "policy", None)
     policy_desc = "none"
@@ -110,6 +113,7 @@ def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> di
 
     return {
         "trainer": f"{type(trainer).__name__}/{getattr(trainer, 'vectorize', 'single')}",
+        "optimizer": f"{type(optimizer).__module__}.{type(optimizer).__qualname__}",
         "loss": type(trainer.loss_module).__name__,
         "model": f"{type(model).__name__}:{digest(shapes)}",
         "policy": digest(policy_desc),

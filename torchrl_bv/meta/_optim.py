@@ -1,0 +1,137 @@
+"""The model optimiser of the trainers: which classes can step the stacked twins, and how.
+
+The twins are one parameter set with a leading dimension of 2 stepped by one optimiser, so
+that optimiser must be *element-wise*: its update of a stacked ``[2, ...]`` parameter must
+equal two independent updates of the ``[...]`` halves. t-Adam reduces over a whole tensor
+and is told so with ``stacked_dims=1``; the torch optimisers of :data:`ELEMENTWISE` update
+every element from its own gradient and state, with a scalar ``step`` count that both twins
+share (they always step together).
+
+Examples:
+    >>> import torch
+    >>> w = torch.nn.Parameter(torch.zeros(2, 3))
+    >>> opt = make_optimizer(torch.optim.Adam, [w], lr=0.1, kwargs={}, stacked=True)
+    >>> w.grad = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
+    >>> opt.step()
+    >>> copy_learner_state_(opt, 0, 1)
+    >>> torch.equal(opt.state[w]["exp_avg"][0], opt.state[w]["exp_avg"][1])
+    True
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import torch
+from torch.optim import Optimizer
+
+import torchrl_bv.optim
+from torchrl_bv.optim import TAdam
+
+__all__ = [
+    "ELEMENTWISE",
+    "check_optimizer_class",
+    "copy_learner_state_",
+    "make_optimizer",
+    "public_name",
+]
+
+# Optimisers whose step of a stacked parameter is independent per element (exact classes:
+# a subclass may override step).
+ELEMENTWISE: tuple[type[Optimizer], ...] = (
+    TAdam,
+    torch.optim.Adam,
+    torch.optim.AdamW,
+    torch.optim.SGD,
+    torch.optim.RMSprop,
+    torch.optim.Adamax,
+    torch.optim.NAdam,
+    torch.optim.RAdam,
+    torch.optim.Adagrad,
+)
+
+
+def public_name(cls: type) -> str:
+    """``torch.optim.Adam`` rather than ``torch.optim.adam.Adam`` where the package exports it."""
+    for package in (torch.optim, torchrl_bv.optim):
+        if getattr(package, cls.__name__, None) is cls:
+            return f"{package.__name__}.{cls.__name__}"
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def check_optimizer_class(optimizer_class: Any, *, stacked: bool) -> type[Optimizer]:
+    """Returns ``optimizer_class`` if it can train the model (``stacked``: the twins).
+
+    Raises:
+        ValueError: not a :class:`torch.optim.Optimizer` subclass, one whose ``step`` needs
+            a closure (LBFGS), or (``stacked``) not one of the element-wise optimisers of
+            :data:`ELEMENTWISE`.
+    """
+    if not (isinstance(optimizer_class, type) and issubclass(optimizer_class, Optimizer)):
+        raise ValueError(
+            f"optimizer_class must be a torch.optim.Optimizer subclass, got {optimizer_class!r}"
+        )
+    if stacked and optimizer_class not in ELEMENTWISE:
+        accepted = ", ".join(public_name(c) for c in ELEMENTWISE)
+        raise ValueError(
+            f"optimizer_class must be element-wise to step both twins as one stacked learner "
+            f"(one of {accepted}), got {public_name(optimizer_class)}"
+        )
+    closure = inspect.signature(optimizer_class.step).parameters.get("closure")
+    if closure is not None and closure.default is inspect.Parameter.empty:
+        raise ValueError(
+            f"optimizer_class must step without a closure (the trainers call step() after "
+            f"backward()), got {public_name(optimizer_class)}, whose step needs one"
+        )
+    return optimizer_class
+
+
+def make_optimizer(
+    optimizer_class: type[Optimizer],
+    params: Iterable[torch.Tensor],
+    *,
+    lr: float,
+    kwargs: Mapping[str, Any],
+    stacked: bool,
+) -> Optimizer:
+    """``optimizer_class(params, lr=lr, **kwargs)``; t-Adam gets ``stacked_dims=1`` if ``stacked``.
+
+    Raises:
+        ValueError: ``optimizer_class`` refuses ``kwargs`` (the message names it).
+    """
+    options = dict(kwargs)
+    if stacked and optimizer_class is TAdam:
+        options["stacked_dims"] = 1
+    try:
+        return optimizer_class(params, lr=lr, **options)
+    except TypeError as err:
+        raise ValueError(
+            f"optimizer_kwargs: {public_name(optimizer_class)} refused {sorted(kwargs)} ({err})"
+        ) from None
+
+
+@torch.no_grad()
+def copy_learner_state_(optimizer: Optimizer, src: int, dst: int) -> None:
+    """Overwrites twin ``dst``'s optimiser state with twin ``src``'s, in place.
+
+    For t-Adam this is :meth:`~torchrl_bv.optim.TAdam.copy_learner_`. For the torch
+    optimisers, every per-element state tensor (shaped like its stacked parameter) gets its
+    ``src`` slice copied into ``dst``; scalar entries (``step``, NAdam's ``mu_product``) are
+    shared by both twins already.
+    """
+    if isinstance(optimizer, TAdam):
+        optimizer.copy_learner_(src, dst)
+        return
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            for value in optimizer.state.get(p, {}).values():
+                if isinstance(value, torch.Tensor) and value.dim() >= 1:
+                    if value.shape != p.shape:
+                        raise ValueError(
+                            f"{type(optimizer).__name__} holds a state tensor of shape "
+                            f"{tuple(value.shape)} for a parameter of shape {tuple(p.shape)}; "
+                            "cannot copy one twin's state"
+                        )
+                    value[dst].copy_(value[src])
