@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -92,7 +93,7 @@ def model_data_keys(world_model: nn.Module) -> list[NestedKey]:
     return keys
 
 
-class EpochTrainerBase:
+class EpochTrainerBase(ABC):
     """Data handling, statistics and RNG shared by the twin and fixed-alpha trainers.
 
     Subclasses implement :meth:`_train_epoch`; :meth:`train_epoch` does the bookkeeping.
@@ -194,6 +195,7 @@ class EpochTrainerBase:
         self.epoch += 1
         return stats
 
+    @abstractmethod
     def _train_epoch(
         self, train_data: TensorDictBase, val_data: TensorDictBase | None
     ) -> dict[str, float]:

@@ -20,6 +20,7 @@ so :class:`~torchrl_bv.meta.TwinMetaOptimizer` does not care which one runs.
 from __future__ import annotations
 
 import copy
+from abc import ABC, abstractmethod
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -74,7 +75,7 @@ def coefficient_index(world_model: nn.Module, names: list[str]) -> dict[str, int
     return index
 
 
-class _TwinsBase:
+class _TwinsBase(ABC):
     """Shared bookkeeping: canonical ``[2, *shape]`` views of the twins' parameters."""
 
     def __init__(self, world_model: nn.Module, loss_module: LossModule, names: list[str]) -> None:
@@ -84,13 +85,15 @@ class _TwinsBase:
         self.index = coefficient_index(world_model, self.names)
         self.model_params = dict(world_model.named_parameters())
 
+    @abstractmethod
     def parameters(self) -> list[nn.Parameter]:
         """The leaf tensors the optimiser updates (leading dimension 2)."""
         raise NotImplementedError
 
-    def refresh_normalizers(self) -> None:
+    def refresh_normalizers(self) -> None:  # noqa: B027 (optional hook, no-op by default)
         """Re-reads anything the twins copied from the model besides its parameters."""
 
+    @abstractmethod
     def canonical(self) -> dict[str, torch.Tensor]:
         """Model parameter name -> ``[2, *model_shape]`` view of the twins' values."""
         raise NotImplementedError
@@ -99,6 +102,7 @@ class _TwinsBase:
         """What :meth:`step` needs of the epoch's hyperparameters ``[2, n]`` (once per epoch)."""
         return hyper
 
+    @abstractmethod
     def step(self, batch: TensorDictBase, prepared):
         """Both twins' losses summed (scalar), and per-twin batch statistics (detached).
 
