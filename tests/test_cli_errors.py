@@ -225,3 +225,56 @@ def test_failed_run_of_a_sweep_is_one_line_naming_it(cli, tmp_path, datasets):
         "hydra/launcher=basic",
     )
     _one_line_error(status, err, "run recipe=predator_prey/mean meta_objective.w=2", "[0, 1]")
+
+
+def test_dataset_collected_with_other_observation_options(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        "recipe=predator_prey/spmo_mo",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        "dataset.env_kwargs.num_landmark_neighbors=1",
+        f"hydra.run.dir={run_dir}",
+    )
+    _one_line_error(
+        status,
+        err,
+        str(datasets["predator_prey"]),
+        "collected with num_landmark_neighbors=None, but num_landmark_neighbors=1 was requested",
+    )
+    assert not run_dir.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["dataset.env_kwargs.radius=0.3"], ["env_kwargs.radius=0.3", "need every other agent"]),
+        (["dataset.env_kwargs.knn_mode=sparse"], ["env_kwargs.knn_mode: expected one of"]),
+        (["dataset.env_kwargs.num_agent_neighbors=-1"], ["env_kwargs.num_agent_neighbors"]),
+    ],
+)
+def test_observation_options_the_controllers_cannot_use(cli, tmp_path, args, needles):
+    out = tmp_path / "po"
+    status, _, err = cli("collect", "predator_prey", f"out={out}", "size=25", *args)
+    _one_line_error(status, err, *needles)
+    assert not out.exists()
+    status, _, err = cli("collect", "lunar_lander", f"out={out}", "+dataset.env_kwargs.x=1")
+    _one_line_error(status, err, "dataset.env_kwargs: unknown argument(s) ['x'] for lunar_lander")
+
+
+def test_model_that_does_not_fit_a_compact_observation(cli, tmp_path):
+    run_dir = tmp_path / "run"
+    options = ["dataset.env_kwargs.num_landmark_neighbors=1", "dataset.env_kwargs.knn_mode=compact"]
+    args = ["recipe=predator_prey/mean", "profile=smoke", "dataset.size=100", *options]
+    status, _, err = cli("train", *args, f"hydra.run.dir={run_dir}")
+    _one_line_error(status, err, "model: does not fit the dataset", "('agent', 'observation'): 12")
+    status, _, err = cli(
+        "train",
+        *args,
+        "model.groups.adversary.observation_dim=14",
+        "model.groups.agent.observation_dim=12",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert status == 0, err
+    assert (run_dir / "results.json").is_file()

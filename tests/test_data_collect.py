@@ -7,7 +7,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from mpe2 import simple_tag_v3
 
 from torchrl_bv.data import (
     CollectionError,
@@ -18,6 +17,7 @@ from torchrl_bv.data import (
     get_schema,
     load_dataset,
 )
+from torchrl_bv.data.mpe import simple_tag
 
 LL_SIZE, LL_ENVS = 600, 3
 PP_SIZE = 300
@@ -157,7 +157,7 @@ def test_lunar_lander_replays_in_gymnasium(lunar_lander):
 def test_predator_prey_replays_in_mpe2(predator_prey):
     data = predator_prey.data
     episode = data[data["episode"] == 0]
-    env = simple_tag_v3.parallel_env(max_cycles=25)
+    env = simple_tag()[0].parallel_env(max_cycles=25)
     obs, _ = env.reset(seed=5)  # the wrapper's seeding reset; the collector resets once more
     obs, _ = env.reset()
     torch.testing.assert_close(

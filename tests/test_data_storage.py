@@ -197,7 +197,7 @@ def test_other_environment(dataset):
     path, _ = dataset
     with pytest.raises(
         DatasetEnvMismatchError,
-        match=r"ds: collected on 'LunarLander-v3' \(lunar_lander\), but 'simple_tag_v3' "
+        match=r"ds: collected on 'LunarLander-v3' \(lunar_lander\), but 'simple_tag_v[34]' "
         r"\(predator_prey\) was requested",
     ):
         load_dataset(path, env_name="predator_prey")

@@ -5,9 +5,9 @@
   ``SyncVectorEnv`` with auto-reset disabled, so torchrl resets each copy itself), flown by
   the human-like :class:`~torchrl_bv.data.operators.LunarLanderPilot` or, with
   ``operator="keyboard"``, by a person (:mod:`torchrl_bv.data.keyboard`).
-* :func:`collect_predator_prey`: ``mpe2.simple_tag_v3`` through ``PettingZooWrapper``
-  (parallel API, categorical actions), driven by
-  :class:`~torchrl_bv.data.operators.PredatorPreyController`.
+* :func:`collect_predator_prey`: mpe2's ``simple_tag_v4`` (``simple_tag_v3`` on mpe2 1.1; the
+  same world, see :mod:`torchrl_bv.data.mpe`) through ``PettingZooWrapper`` (parallel API,
+  categorical actions), driven by :class:`~torchrl_bv.data.operators.PredatorPreyController`.
 
 **Whole episodes.** Collection runs until the completed episodes hold at least ``size``
 transitions; the dataset is then the first episodes to complete (see
@@ -49,6 +49,11 @@ from tqdm.auto import tqdm
 from torchrl_bv.data.episodes import complete_transitions, whole_episodes
 from torchrl_bv.data.errors import CollectionError
 from torchrl_bv.data.keys import KEYS
+from torchrl_bv.data.mpe import (
+    check_controller_options,
+    simple_tag,
+    simple_tag_kwargs,
+)
 from torchrl_bv.data.operators import (
     KeyboardPilotConfig,
     LunarLanderPilot,
@@ -139,12 +144,16 @@ def make_lunar_lander_env(
 
 
 def make_predator_prey_env(*, seed: int = 0, **env_kwargs: Any) -> PettingZooWrapper:
-    """``mpe2.simple_tag_v3`` (parallel API, discrete moves) wrapped by ``PettingZooWrapper``.
+    """mpe2 ``simple_tag`` (parallel API, discrete moves) wrapped by ``PettingZooWrapper``.
 
     Args:
         seed: environment seed.
-        **env_kwargs: ``simple_tag_v3.parallel_env`` arguments (defaults: 1 prey,
-            3 predators, 2 obstacles, 25 steps per episode).
+        **env_kwargs: world and observation options (defaults: 1 prey, 3 predators,
+            2 obstacles, 25 steps per episode, full observation; see
+            :mod:`torchrl_bv.data.mpe`).
+
+    Raises:
+        CollectionError: an option out of range or unknown to the installed mpe2.
 
     Examples:
         >>> env = make_predator_prey_env()
@@ -152,14 +161,13 @@ def make_predator_prey_env(*, seed: int = 0, **env_kwargs: Any) -> PettingZooWra
         {'adversary': ['adversary_0', 'adversary_1', 'adversary_2'], 'agent': ['agent_0']}
         >>> env.close()
     """
-    from mpe2 import simple_tag_v3
-
-    kwargs = {**_PREDATOR_PREY.default_kwargs, **env_kwargs, "continuous_actions": False}
+    module, env_id = simple_tag()
+    kwargs = {**simple_tag_kwargs(env_id, env_kwargs), "continuous_actions": False}
     with warnings.catch_warnings():
         # torchrl warns for any PettingZoo release other than the one its CI pins
         warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
         return PettingZooWrapper(
-            simple_tag_v3.parallel_env(**kwargs),
+            module.parallel_env(**kwargs),
             categorical_actions=True,
             use_mask=False,
             return_state=False,
@@ -335,8 +343,10 @@ def collect_predator_prey(
             whole episodes are kept.
         seed: environment seed (the controllers are deterministic).
         operator_config: :class:`PredatorPreyConfig` or a mapping of its fields.
-        env_kwargs: ``simple_tag_v3`` arguments overriding the defaults (``num_good=1``,
-            ``num_adversaries=3``, ``num_obstacles=2``, ``max_cycles=25``).
+        env_kwargs: ``simple_tag`` arguments overriding the defaults (``num_good=1``,
+            ``num_adversaries=3``, ``num_obstacles=2``, ``max_cycles=25``) and the
+            partial-observability options of :mod:`torchrl_bv.data.mpe` (full observation
+            by default; options that hide what the controllers read are refused).
         overwrite: replace an existing dataset at ``out_dir``.
         progress: show a tqdm bar (transitions/s).
 
@@ -356,12 +366,18 @@ def collect_predator_prey(
             f"env_kwargs: unknown argument(s) {unknown}; "
             f"expected some of {sorted(_PREDATOR_PREY.default_kwargs)}",
         )
-    full_kwargs = {**_PREDATOR_PREY.default_kwargs, **env_kwargs}
+    full_kwargs = _PREDATOR_PREY.full_kwargs(env_kwargs)
+    check_controller_options(full_kwargs)
     config = _config(PredatorPreyConfig, operator_config, "operator_config")
-    if config.num_obstacles != full_kwargs["num_obstacles"]:
-        config = dataclasses.replace(config, num_obstacles=full_kwargs["num_obstacles"])
+    # the prey controller finds the predators after the obstacle slots
+    obstacle_slots = full_kwargs["num_obstacles"]
+    if full_kwargs["knn_mode"] == "compact" and full_kwargs["num_landmark_neighbors"] is not None:
+        obstacle_slots = full_kwargs["num_landmark_neighbors"]
+    if config.num_obstacles != obstacle_slots:
+        config = dataclasses.replace(config, num_obstacles=obstacle_slots)
     path = check_writable(out_dir, overwrite=overwrite)
     env = make_predator_prey_env(seed=seed, **env_kwargs)
+    env_id = simple_tag()[1]
     controller = PredatorPreyController(config)
     # whole episodes per batch (every episode lasts max_cycles steps), no more than needed
     cycles = full_kwargs["max_cycles"]
@@ -380,11 +396,12 @@ def collect_predator_prey(
         operator="scripted",
         operator_params={"class": "PredatorPreyController", **config.to_dict()},
         seed=seed,
+        env_id=env_id,
         env_kwargs=full_kwargs,
         requested_size=size,
         collection={
             "collector": "torchrl.collectors.Collector",
-            "env": "PettingZooWrapper(simple_tag_v3.parallel_env)",
+            "env": f"PettingZooWrapper({env_id}.parallel_env)",
             "num_envs": 1,
             "frames_per_batch": frames_per_batch,
             "episodes": "whole: first completed episodes reaching requested_size",

@@ -27,6 +27,14 @@ from tensordict.utils import NestedKey
 
 from torchrl_bv.data.errors import DatasetError
 from torchrl_bv.data.keys import KEYS, PREDATOR_PREY
+from torchrl_bv.data.mpe import (
+    OBSERVATION_DEFAULTS,
+    SIMPLE_TAG_IDS,
+    WORLD_DEFAULTS,
+    canonical_kwargs,
+    installed_simple_tag_id,
+    simple_tag_obs_dims,
+)
 
 __all__ = ["ENV_SCHEMAS", "EnvSchema", "FieldSpec", "get_schema"]
 
@@ -50,18 +58,17 @@ def _lunar_lander_fields(kwargs: Mapping[str, Any]) -> dict[NestedKey, FieldSpec
 
 
 def predator_prey_obs_dims(kwargs: Mapping[str, Any]) -> dict[str, int]:
-    """Observation sizes of ``simple_tag`` (mpe2's layout; see ``operators.predator_prey``).
+    """Observation sizes of ``simple_tag`` (mpe2's layout; see :mod:`torchrl_bv.data.mpe`).
 
     Every agent sees its velocity (2), position (2), the obstacles (2 each), the other agents
-    (2 each) and the velocities of the *good* agents other than itself (2 each).
+    (2 each) and the velocities of the *good* agents other than itself (2 each); the
+    partial-observability options in ``kwargs`` may change that (``compact`` mode).
 
     Examples:
         >>> predator_prey_obs_dims({"num_good": 1, "num_adversaries": 3, "num_obstacles": 2})
         {'adversary': 16, 'agent': 14}
     """
-    good, adv, obst = kwargs["num_good"], kwargs["num_adversaries"], kwargs["num_obstacles"]
-    base = 4 + 2 * obst + 2 * (good + adv - 1)
-    return {PREDATOR_PREY.adversary: base + 2 * good, PREDATOR_PREY.agent: base + 2 * (good - 1)}
+    return simple_tag_obs_dims(kwargs)
 
 
 def _predator_prey_fields(kwargs: Mapping[str, Any]) -> dict[NestedKey, FieldSpec]:
@@ -85,11 +92,14 @@ class EnvSchema:
 
     Attributes:
         name: short name used by recipes and ``torchrl-bv collect`` (``"lunar_lander"``).
-        env_id: the library's id (``"LunarLander-v3"``).
+        env_id: the library's id (``"LunarLander-v3"``); for predator-prey the id of the
+            installed mpe2 (``simple_tag_v4`` from mpe2 1.2, ``simple_tag_v3`` before).
         library: the package providing it.
         default_kwargs: constructor arguments used when none are given.
         make_fields: ``kwargs -> {key: (trailing shape, dtype)}`` of every stored tensor.
         groups: agent groups (empty for a single agent).
+        aliases: other ids of the same world (earlier versions that give the same data).
+        canonical: ``kwargs -> kwargs`` mapping arguments that give the same data to one form.
     """
 
     name: str
@@ -98,14 +108,20 @@ class EnvSchema:
     default_kwargs: Mapping[str, Any]
     make_fields: Callable[[Mapping[str, Any]], dict[NestedKey, FieldSpec]]
     groups: tuple[str, ...] = field(default=())
+    aliases: tuple[str, ...] = field(default=())
+    canonical: Callable[[Mapping[str, Any]], dict[str, Any]] = field(default=dict)
+
+    def full_kwargs(self, kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """``kwargs`` completed with the defaults, in canonical form."""
+        return self.canonical({**self.default_kwargs, **(kwargs or {})})
 
     def fields(self, kwargs: Mapping[str, Any] | None = None) -> dict[NestedKey, FieldSpec]:
         """Expected ``{key: (trailing shape, dtype)}`` for constructor ``kwargs``."""
-        return self.make_fields({**self.default_kwargs, **(kwargs or {})})
+        return self.make_fields(self.full_kwargs(kwargs))
 
     def matches(self, name: str) -> bool:
         """Whether ``name`` is this environment's short name or id."""
-        return name in (self.name, self.env_id)
+        return name in (self.name, self.env_id, *self.aliases)
 
 
 ENV_SCHEMAS: dict[str, EnvSchema] = {
@@ -118,11 +134,13 @@ ENV_SCHEMAS: dict[str, EnvSchema] = {
     ),
     "predator_prey": EnvSchema(
         name="predator_prey",
-        env_id="simple_tag_v3",
+        env_id=installed_simple_tag_id(),
         library="mpe2",
-        default_kwargs={"num_good": 1, "num_adversaries": 3, "num_obstacles": 2, "max_cycles": 25},
+        default_kwargs={**WORLD_DEFAULTS, **OBSERVATION_DEFAULTS},
         make_fields=_predator_prey_fields,
         groups=PREDATOR_PREY.groups,
+        aliases=SIMPLE_TAG_IDS,
+        canonical=canonical_kwargs,
     ),
 }
 

@@ -149,7 +149,7 @@ class DatasetMetadata:
         schema = get_schema(self.env_name)
         self.env_name = schema.name
         self.env_id = self.env_id or schema.env_id
-        self.env_kwargs = {**schema.default_kwargs, **self.env_kwargs}
+        self.env_kwargs = schema.full_kwargs(self.env_kwargs)
 
     @property
     def schema(self) -> EnvSchema:
@@ -425,19 +425,46 @@ def save_dataset(
     return path
 
 
+def _check_env_kwargs(path: Path, metadata: DatasetMetadata, wanted: Mapping[str, Any]) -> None:
+    schema = metadata.schema
+    unknown = sorted(set(wanted) - set(schema.default_kwargs))
+    if unknown:
+        raise DatasetEnvMismatchError(
+            path,
+            f"unknown environment argument(s) {unknown} requested for {schema.name}; "
+            f"expected some of {sorted(schema.default_kwargs)}",
+        )
+    wanted, recorded = schema.full_kwargs(wanted), schema.full_kwargs(metadata.env_kwargs)
+    for name in schema.default_kwargs:
+        have = recorded[name]
+        if have != wanted[name]:
+            raise DatasetEnvMismatchError(
+                path,
+                f"collected with {name}={have!r}, but {name}={wanted[name]!r} was requested "
+                "(collect a dataset with these options, or point dataset.path elsewhere)",
+            )
+
+
 def load_dataset(
-    path: str | os.PathLike, *, env_name: str | None = None, verify_checksum: bool = True
+    path: str | os.PathLike,
+    *,
+    env_name: str | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    verify_checksum: bool = True,
 ) -> OfflineDataset:
     """Load and validate a dataset directory written by :func:`save_dataset`.
 
     Checks, in order: the directory and ``metadata.json`` exist and parse; the environment
-    is ``env_name`` (when given); every tensor file exists; keys, shapes and dtypes match the
-    environment's layout; float tensors are finite; the content checksum matches.
+    is ``env_name`` and was built with ``env_kwargs`` (when given); every tensor file
+    exists; keys, shapes and dtypes match the environment's layout; float tensors are
+    finite; the content checksum matches.
 
     Args:
         path: the dataset directory.
         env_name: expected environment, short name or id (``"lunar_lander"`` or
             ``"LunarLander-v3"``); ``None`` accepts any supported one.
+        env_kwargs: expected environment arguments (unset ones at the schema's defaults),
+            e.g. the observation options a recipe asks for; ``None`` accepts any.
         verify_checksum: recompute the checksum (cheap; disable only for huge datasets).
 
     Returns:
@@ -446,7 +473,8 @@ def load_dataset(
     Raises:
         DatasetMissingFileError: the directory, the metadata file or a tensor file is missing.
         DatasetMetadataError: ``metadata.json`` is invalid.
-        DatasetEnvMismatchError: the dataset comes from another environment.
+        DatasetEnvMismatchError: the dataset comes from another environment, or from the
+            same one built with other arguments than ``env_kwargs``.
         DatasetSchemaError: a tensor has the wrong shape or dtype, or keys differ.
         DatasetValueError: NaN or inf values (count and first index in the message).
         DatasetChecksumError: the tensors changed since they were written.
@@ -466,6 +494,8 @@ def load_dataset(
                 f"collected on {metadata.env_id!r} ({metadata.env_name}), "
                 f"but {wanted.env_id!r} ({wanted.name}) was requested",
             )
+    if env_kwargs is not None:
+        _check_env_kwargs(path, metadata, env_kwargs)
     fields = metadata.schema.fields(metadata.env_kwargs)
     tensors = path / TENSORS_DIR
     if not (tensors / "meta.json").is_file():

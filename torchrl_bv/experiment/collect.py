@@ -8,7 +8,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_bv.experiment.build import validate_config
-from torchrl_bv.experiment.dataset import collect_dataset, dataset_path
+from torchrl_bv.experiment.dataset import collect_dataset, dataset_path, env_arguments
 from torchrl_bv.experiment.errors import ConfigError
 
 __all__ = ["OPERATORS", "collect_task"]
@@ -45,6 +45,7 @@ def collect_task(cfg: DictConfig) -> Path:
         seed=int(cfg.dataset.seed),
         operator=cfg.operator,
         operator_params=params,
+        env_kwargs=env_arguments(cfg),
         num_envs=int(cfg.dataset.num_envs),
         overwrite=bool(cfg.overwrite),
         progress=bool(cfg.progress),

@@ -24,8 +24,8 @@ def dataset_path(cfg: DictConfig) -> Path:
     """``dataset.path``, or the cache entry named after every collection setting.
 
     The cache name holds the environment, the size, the seed and a hash of the operator's
-    parameters, so changing any of them collects a new dataset instead of reusing a
-    different one.
+    parameters and of the environment arguments set in ``dataset.env_kwargs``, so changing
+    any of them collects a new dataset instead of reusing a different one.
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -40,9 +40,35 @@ def dataset_path(cfg: DictConfig) -> Path:
         return Path(os.path.expanduser(str(ds.path)))
     operator = OmegaConf.to_container(ds.operator, resolve=True) if ds.operator else {}
     settings = {"operator": operator, "num_envs": ds.get("num_envs", 16)}
+    env_kwargs = env_arguments(cfg)
+    if env_kwargs:  # only when set, so the reference datasets keep their cache names
+        settings["env_kwargs"] = env_kwargs
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:8]
     root = Path(os.path.expanduser(str(ds.cache_dir)))
     return root / f"{cfg.env}-n{ds.size}-s{ds.seed}-{digest}"
+
+
+def env_arguments(cfg: DictConfig) -> dict[str, Any]:
+    """``dataset.env_kwargs`` without the entries left at the environment's defaults.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> env_arguments(OmegaConf.create({"env": "predator_prey", "dataset": {
+        ...     "env_kwargs": {"num_landmark_neighbors": 1, "radius": None}}}))
+        {'num_landmark_neighbors': 1}
+    """
+    from torchrl_bv.data.schema import get_schema
+
+    node = cfg.dataset.get("env_kwargs")
+    given = OmegaConf.to_container(node, resolve=True) if node else {}
+    defaults = get_schema(cfg.env).default_kwargs
+    unknown = sorted(set(given) - set(defaults))
+    if unknown:
+        known = ", ".join(sorted(defaults)) or "none"
+        raise ConfigError(
+            f"dataset.env_kwargs: unknown argument(s) {unknown} for {cfg.env}; known: {known}."
+        )
+    return {k: v for k, v in given.items() if v != defaults[k]}
 
 
 @contextlib.contextmanager
@@ -70,6 +96,7 @@ def collect_dataset(
     seed: int,
     operator: str = "scripted",
     operator_params: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
     num_envs: int = 16,
     overwrite: bool = False,
     progress: bool = True,
@@ -77,13 +104,19 @@ def collect_dataset(
     """Collects ``size`` transitions of ``env`` into ``path`` with :mod:`torchrl_bv.data`.
 
     ``operator`` is ``"scripted"`` (the default operator of the environment, parametrised by
-    ``operator_params``) or ``"keyboard"`` (LunarLander flown by a person). Returns the
-    dataset directory; see :func:`prepare_dataset` for an example.
+    ``operator_params``) or ``"keyboard"`` (LunarLander flown by a person); ``env_kwargs``
+    are the environment arguments (predator-prey only). Returns the dataset directory; see
+    :func:`prepare_dataset` for an example.
     """
     from torchrl_bv.data import collect_lunar_lander, collect_predator_prey
 
     params = dict(operator_params or {})
     if env == "lunar_lander":
+        if env_kwargs:
+            raise ConfigError(
+                f"dataset.env_kwargs: LunarLander takes no environment arguments, got "
+                f"{sorted(env_kwargs)}."
+            )
         return collect_lunar_lander(
             path,
             size=size,
@@ -95,7 +128,13 @@ def collect_dataset(
             progress=progress,
         )
     return collect_predator_prey(
-        path, size=size, seed=seed, operator_config=params, overwrite=overwrite, progress=progress
+        path,
+        size=size,
+        seed=seed,
+        operator_config=params,
+        env_kwargs=env_kwargs,
+        overwrite=overwrite,
+        progress=progress,
     )
 
 
@@ -117,6 +156,7 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
     from torchrl_bv.data import load_dataset
 
     path = dataset_path(cfg)
+    env_kwargs = env_arguments(cfg)
     if cfg.dataset.path is not None and not path.exists():
         # A path the user typed is never collected into: a typo would start a long
         # collection in the wrong place. The cache (dataset.path=null) is.
@@ -140,7 +180,8 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
                 size=int(cfg.dataset.size),
                 seed=int(cfg.dataset.seed),
                 operator_params=operator,
+                env_kwargs=env_kwargs,
                 num_envs=int(cfg.dataset.num_envs),
                 progress=progress,
             )
-    return load_dataset(path, env_name=cfg.env)
+    return load_dataset(path, env_name=cfg.env, env_kwargs=env_kwargs)

@@ -51,6 +51,7 @@ class DatasetConfig:
     size: int = 70394
     seed: int = 0
     num_envs: int = 16
+    env_kwargs: Any = field(default_factory=dict)
     operator: Any = field(default_factory=dict)
     keyboard: Any = field(default_factory=dict)
 

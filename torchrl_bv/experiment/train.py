@@ -288,7 +288,18 @@ def _build_components(
     from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer
 
     model = build("model", cfg.model)
-    model.fit_normalizer(splits.train)
+    try:
+        model.fit_normalizer(splits.train)
+    except ValueError as err:  # a layout other than the model's (e.g. dataset.env_kwargs)
+        sizes = ", ".join(
+            f"{key}: {splits.train.get(key).shape[-1]}"
+            for key in splits.train.keys(include_nested=True, leaves_only=True)
+            if (key if isinstance(key, str) else key[-1]) == "observation" and key[0] != "next"
+        )
+        raise ConfigError(
+            f"model: does not fit the dataset ({err.args[0].rstrip('.')}); the dataset's "
+            f"observation sizes are {sizes}: set the model's observation_dim to them."
+        ) from None
     loss = build("loss", cfg.loss, model)
     meta_objective = build("meta_objective", cfg.meta_objective)
     model_optimizer = optimizers["optimizer"]

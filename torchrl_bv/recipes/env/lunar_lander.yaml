@@ -8,6 +8,7 @@ dataset:
   size: 70394             # transitions collected when the dataset is absent (whole episodes kept)
   seed: 0                 # seed of the collection (environment resets and operator noise)
   num_envs: 16            # environments stepped together while collecting (part of what determines the data)
+  env_kwargs: {}          # (predator-prey only: LunarLander-v3 is always continuous)
   operator:               # the human-like pilot (torchrl_bv.data.LunarLanderPilotConfig)
     reaction_delay: 3     # steps (at 50 frames/s) between seeing a state and reacting to it
     noise_std: 0.15       # std of the slowly drifting input error
