@@ -10,19 +10,34 @@ from torchrl_bv.optim import TAdam
 
 
 class FixedNLL(nn.Module):
-    """A 'world model' whose per-sample NLLs are a parameter: exact hand computations."""
+    """A 'world model' whose per-sample NLLs are a parameter: exact hand computations.
+
+    It implements :class:`torchrl_bv.modules.ProbabilisticWorldModel` and nothing more.
+    """
 
     in_keys = ["x"]
+    group = None
+    tensor_keys = GaussianWorldModel._AcceptedKeys(mask="mask")
 
     def __init__(self, nll):
         super().__init__()
         self.nll = nn.Parameter(torch.as_tensor(nll, dtype=torch.float32))
+
+    @property
+    def num_columns(self):
+        return self.nll.shape[-1]
 
     def agent_log_prob(self, td):
         return -self.nll
 
     def agent_mask(self, td):
         return td.get("mask", None)
+
+    def get_dist(self, td):
+        raise NotImplementedError  # only the open-loop meta-objective rolls a model out
+
+    def set_keys(self, **kwargs):
+        raise NotImplementedError
 
     def submodels(self):
         return [self]
@@ -92,8 +107,12 @@ def test_multi_column_masked_hand_computation():
     spmo = SPMOLoss(model, alpha=0.6, beta=0.01)(td)
     torch.testing.assert_close(spmo["loss_nll"], torch.tensor(2.4 + 0.01 * 4.4 + 4.8 + 0.01 * 8.8))
     assert float(spmo["spmo_mean_branch"]) == 0.0
+    # Per sample (shaped like the batch): the columns' l_i summed, masked entries 0.
     none = MeanNLLLoss(model, reduction="none")(td)["loss_nll"]
-    torch.testing.assert_close(none, torch.tensor([[0.0, 0.0], [2.0, 0.0], [4.0, 8.0]]))
+    torch.testing.assert_close(none, torch.tensor([0.0 + 0.0, 2.0 + 0.0, 4.0 + 8.0]))
+    # "sum": every column's statistic times its number of valid samples (3 and 2).
+    total = MeanNLLLoss(model, reduction="sum")(td)["loss_nll"]
+    torch.testing.assert_close(total, torch.tensor(3 * 2.0 + 2 * 4.0))
 
 
 def test_masked_samples_are_excluded():
@@ -232,7 +251,8 @@ def test_set_keys_forwards_to_world_model_and_input_not_mutated():
     loss = IDMOLoss(model, alpha=0.3)
     loss.set_keys(observation="obs", action="act", next_observation=("nxt", "obs"))
     assert model.tensor_keys.observation == "obs"
-    assert set(loss.in_keys) == {"obs", "act", ("nxt", "obs")}
+    masks = {"mask", ("collector", "mask"), "shifted_valid"}
+    assert set(loss.in_keys) == {"obs", "act", ("nxt", "obs"), *masks}
     torch.testing.assert_close(loss(renamed)["loss_nll"], reference)
     assert set(renamed.keys(True, True)) == set(before.keys(True, True))
     torch.testing.assert_close(renamed, before)
@@ -279,7 +299,7 @@ def test_alpha_beta_are_settable_and_validated():
         (IDMOLoss, {"alpha": 1.2}, "alpha"),
         (IDMOLoss, {"allow_alpha_above_one": "yes"}, "allow_alpha_above_one"),
         (SPMOLoss, {"beta": 0.0}, "beta"),
-        (MeanNLLLoss, {"reduction": "sum"}, "reduction"),
+        (MeanNLLLoss, {"reduction": "max"}, "reduction"),
         (WorstNLLLoss, {"utopia": "min"}, "utopia"),
     ],
 )
@@ -323,7 +343,7 @@ def test_functional_matches_direct_formulas():
     torch.testing.assert_close(mean, (flat - flat.amin(0)).mean(0))
     torch.testing.assert_close(worst, flat.amax(0) - flat.amin(0))
     alpha = torch.tensor(0.4)
-    torch.testing.assert_close(F.idmo(mean, worst, alpha), (mean + 0.4 * worst).sum())
+    torch.testing.assert_close(F.idmo(mean, worst, alpha), mean + 0.4 * worst)
     # A column with no valid sample contributes nothing.
     mask = torch.ones(7, 5, 2, dtype=torch.bool)
     mask[..., 1] = False

@@ -137,7 +137,10 @@ class EpochTrainerBase(ABC):
         self.val_statistics = val_statistics
         self.epoch = 0
         self.generator = torch.Generator().manual_seed(seed)
-        self._data_keys = model_data_keys(self.world_model)
+        # The loss's in_keys add the sample masks it honours, e.g. ("collector", "mask").
+        self._data_keys = list(
+            dict.fromkeys([*model_data_keys(self.world_model), *loss_module.in_keys])
+        )
         self._selected: tuple[TensorDictBase, TensorDictBase] | None = None
 
     # ------------------------------------------------------------------ data

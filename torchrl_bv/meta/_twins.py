@@ -182,7 +182,7 @@ class _Objective(nn.Module):
 
     def forward(self, batch: TensorDictBase, hyper: torch.Tensor):
         nll = -self.model.agent_log_prob(batch)
-        mask = self.model.agent_mask(batch)
+        mask = self._loss.valid_mask(batch)
         coefficients = {name: hyper[i] for name, i in self._index.items()}
         mean, worst = column_stats(nll, mask)
         return self._loss.objective(nll, mask, **coefficients), mean, worst
@@ -248,7 +248,8 @@ class BatchedTwins(_TwinsBase):
             normalizer_eps=model.input_normalizer.eps,
         )
         twin.net.activations = copy.deepcopy(model.net.activations)
-        return twin.to(next(model.parameters()).device)
+        reference = next(model.parameters())
+        return twin.to(device=reference.device, dtype=reference.dtype)
 
     @classmethod
     def supports(cls, world_model: nn.Module) -> bool:
@@ -315,7 +316,7 @@ class BatchedTwins(_TwinsBase):
         else:  # [*B, 2, M] twin-major, every group's columns in the model's order
             pieces = [n.view(*batch_shape, TWINS, m) for n, m in zip(nlls, self._columns)]
             nll = -torch.cat(pieces, -1).view(*batch_shape, -1)
-        mask = self.world_model.agent_mask(batch)
+        mask = self.loss_module.valid_mask(batch)
         if mask is not None:
             mask = mask.unsqueeze(-2).expand(*batch_shape, TWINS, mask.shape[-1])
             mask = mask.reshape(*batch_shape, -1)

@@ -108,7 +108,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
         batches = self.epoch_batches(train_data)
         for batch in batches:
             nll = -model.agent_log_prob(batch)
-            mask = model.agent_mask(batch)
+            mask = loss.valid_mask(batch)
             objective = loss.objective(nll, mask)
             objective.backward()
             self.optimizer.step()

@@ -78,14 +78,19 @@ class AgentMLP(nn.Module):
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
-            # The initialisation of torch.nn.Linear, drawn independently for every agent.
-            bound = 1.0 / math.sqrt(fan_in)
-            weight = torch.empty(*lead, fan_in, fan_out).uniform_(-bound, bound)
             bias_shape = (*lead, 1, fan_out) if n_agents is not None else (fan_out,)
-            bias = torch.empty(bias_shape).uniform_(-bound, bound)
-            self.weights.append(nn.Parameter(weight))
-            self.biases.append(nn.Parameter(bias))
+            self.weights.append(nn.Parameter(torch.empty(*lead, fan_in, fan_out)))
+            self.biases.append(nn.Parameter(torch.empty(bias_shape)))
         self.activations = nn.ModuleList(activation_class() for _ in hidden_sizes)
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        """The initialisation of :class:`torch.nn.Linear`, drawn independently per agent."""
+        for weight, bias in zip(self.weights, self.biases):
+            bound = 1.0 / math.sqrt(weight.shape[-2])
+            weight.uniform_(-bound, bound)
+            bias.uniform_(-bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Evaluates the network on ``x`` of shape ``[*B, in]`` (or ``[*B, A, in]``)."""

@@ -48,8 +48,9 @@ class GaussianWorldModel(TensorDictModuleBase):
         n_agents (int, optional): size of the agent dimension; required with ``group``.
             ``None`` means no agent dimension.
         discrete_actions (bool): actions are categorical: integer indices (``[*B]``,
-            ``[*B, A]`` or with a trailing singleton) are one-hot encoded inside; float
-            inputs are taken as already one-hot. Defaults to ``False``.
+            ``[*B, A]`` or with a trailing singleton) are one-hot encoded inside; one-hot
+            inputs (float, integer or boolean, e.g. ``PettingZooWrapper(...,
+            categorical_actions=False)``) are used as they are. Defaults to ``False``.
         hidden_sizes (sequence of int): hidden layer widths. Defaults to
             ``(100, 100, 100)``.
         activation_class (type): activation after each hidden layer. Defaults to
@@ -246,6 +247,16 @@ class GaussianWorldModel(TensorDictModuleBase):
     # ------------------------------------------------------------- core maths
     def _encode_action(self, action: torch.Tensor, observation: torch.Tensor) -> torch.Tensor:
         if self.discrete_actions and not action.is_floating_point():
+            if action.ndim < observation.ndim - 1 or action.ndim > observation.ndim or (
+                action.ndim == observation.ndim and action.shape[-1] not in (1, self.action_dim)
+            ):
+                raise ValueError(
+                    f"discrete action ({self._tensor_keys.action!r}) must be indices (shape "
+                    f"{tuple(observation.shape[:-1])} or with a trailing 1) or one-hot of width "
+                    f"{self.action_dim}, got shape {tuple(action.shape)}."
+                )
+            if action.ndim == observation.ndim and action.shape[-1] == self.action_dim > 1:
+                return action.to(observation.dtype)  # integer/boolean one-hot (torchrl OneHot)
             if action.ndim == observation.ndim:
                 action = action.squeeze(-1)
             categories = torch.arange(self.action_dim, device=action.device)

@@ -79,11 +79,13 @@ class MultiGroupWorldModel(TensorDictModuleBase):
         masks = [m.agent_mask(tensordict) for m in self.groups.values()]
         if all(mask is None for mask in masks):
             return None
+        # Beside the other masks (a device-less TensorDict has device None).
+        device = next(mask for mask in masks if mask is not None).device
         full = []
         for model, mask in zip(self.groups.values(), masks):
             if mask is None:
                 shape = (*tensordict.batch_size, model.num_columns)
-                mask = torch.ones(shape, dtype=torch.bool, device=tensordict.device)
+                mask = torch.ones(shape, dtype=torch.bool, device=device)
             full.append(mask)
         return torch.cat(full, -1)
 

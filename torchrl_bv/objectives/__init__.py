@@ -1,12 +1,22 @@
-"""World-model losses: Mean, Worst, IDMO and SPMO NLL objectives (torchrl LossModules)."""
+"""World-model losses: Mean, Worst, IDMO, SPMO and CVaR NLL objectives (torchrl LossModules)."""
 
 from torchrl_bv.objectives import functional
+from torchrl_bv.objectives.common import OUTPUT_KEYS, REDUCTIONS, Coefficient, NLLLossBase
 from torchrl_bv.objectives.nll_losses import (
-    OUTPUT_KEYS,
     IDMOLoss,
     MeanNLLLoss,
     SPMOLoss,
     WorstNLLLoss,
 )
 
-__all__ = ["OUTPUT_KEYS", "IDMOLoss", "MeanNLLLoss", "SPMOLoss", "WorstNLLLoss", "functional"]
+__all__ = [
+    "OUTPUT_KEYS",
+    "REDUCTIONS",
+    "Coefficient",
+    "IDMOLoss",
+    "MeanNLLLoss",
+    "NLLLossBase",
+    "SPMOLoss",
+    "WorstNLLLoss",
+    "functional",
+]

@@ -1,8 +1,9 @@
 """Pure, vmappable maths of the Mean / Worst / IDMO / SPMO objectives.
 
-Every function takes a per-sample NLL tensor ``nll`` of shape ``[*B, M]`` (``M`` model
-columns, e.g. agents) and an optional boolean ``mask`` of the same shape; columns are
-reduced independently over the batch dims ``*B``. ``alpha``/``beta`` may be Python
+The statistics take per-sample losses of shape ``[*B, M]`` (``M`` model columns, e.g.
+agents) and an optional boolean ``mask`` of the same shape, and reduce every column
+independently over the batch dims ``*B`` to ``[M]``; the scalarisations (:func:`idmo`,
+:func:`spmo`) combine those per column (a loss sums its columns). ``alpha``/``beta`` may be Python
 floats or (0-d) tensors, so the functions run under :func:`torch.vmap` with one
 coefficient per vmapped learner. Nothing here synchronises with the device.
 
@@ -13,8 +14,10 @@ Examples:
     >>> shifted.squeeze(-1), u
     (tensor([0., 1., 3.]), tensor([1.]))
     >>> mean, worst = column_mean(shifted), column_worst(shifted)
-    >>> idmo(mean, worst, 0.5)  # (0 + 1 + 3) / 3 + 0.5 * 3
-    tensor(2.8333)
+    >>> idmo(mean, worst, 0.5)  # (0 + 1 + 3) / 3 + 0.5 * 3, one value per column
+    tensor([2.8333])
+    >>> column_cvar(shifted, q=2 / 3)  # mean of the worst two thirds: (3 + 1) / 2
+    tensor([2.])
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from __future__ import annotations
 import torch
 
 __all__ = [
+    "column_count",
+    "column_cvar",
     "column_mean",
     "column_worst",
     "idmo",
@@ -70,6 +75,14 @@ def utopia_shift(
     return shifted, u
 
 
+def column_count(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Number of valid samples per column, ``[M]``, in ``loss``'s dtype."""
+    flat = _flat(loss)
+    if mask is None:
+        return torch.full_like(flat[0], flat.shape[0])
+    return _flat(mask).sum(0).to(flat.dtype)
+
+
 def column_mean(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Per-column mean over the batch dims of valid samples: ``[*B, M] -> [M]``."""
     flat = _flat(loss)
@@ -90,11 +103,44 @@ def column_worst(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.
     return torch.where(m.any(0), worst, torch.zeros_like(worst))
 
 
+def column_cvar(
+    loss: torch.Tensor, mask: torch.Tensor | None = None, *, q: float | torch.Tensor
+) -> torch.Tensor:
+    """Per-column conditional value at risk: the mean of the worst ``q``-fraction, ``[M]``.
+
+    With ``n`` valid samples sorted from the worst, ``l_(1) >= l_(2) >= ...``, the value
+    is ``sum_j w_j l_(j)`` with ``w_j = clip(t - j + 1, 0, 1) / t`` and
+    ``t = max(q n, 1)``: the ``floor(q n)`` worst samples in full and a fraction of the
+    next, so the value is continuous in ``q``. ``q <= 1 / n`` gives the worst sample,
+    ``q = 1`` the mean. A column without valid samples is 0.
+
+    Args:
+        loss (Tensor): ``[*B, M]`` per-sample losses.
+        mask (Tensor, optional): ``[*B, M]`` boolean validity.
+        q (float or Tensor): level in ``[0, 1]``; a tensor broadcasts against ``[M]``
+            (e.g. one level per column, or a 0-d tensor under :func:`torch.vmap`).
+    """
+    flat = _flat(loss)
+    if mask is None:
+        ordered = flat.sort(0, descending=True).values
+    else:
+        m = _flat(mask)
+        ordered = torch.where(m, flat, torch.full_like(flat, -torch.inf))
+        ordered = ordered.sort(0, descending=True).values
+        # Invalid samples sort last and get a zero weight; select them out (0 * -inf).
+        ordered = torch.where(torch.isneginf(ordered), torch.zeros_like(ordered), ordered)
+    t = (torch.as_tensor(q, dtype=flat.dtype, device=flat.device) * column_count(flat, mask))
+    t = t.clamp_min(1.0)
+    rank = torch.arange(flat.shape[0], dtype=flat.dtype, device=flat.device).unsqueeze(-1)
+    weights = (t - rank).clamp(0.0, 1.0) / t
+    return (weights * ordered).sum(0)
+
+
 def idmo(mean: torch.Tensor, worst: torch.Tensor, alpha: float | torch.Tensor) -> torch.Tensor:
-    """``sum_m (L_mean[m] + alpha * L_worst[m])``: the inter-data multi-objective form."""
+    """``L_mean + alpha * L_worst`` per column: the inter-data multi-objective form."""
     if isinstance(alpha, torch.Tensor):
-        return torch.addcmul(mean, worst, alpha).sum(-1)
-    return torch.add(mean, worst, alpha=alpha).sum(-1)
+        return torch.addcmul(mean, worst, alpha)
+    return torch.add(mean, worst, alpha=alpha)
 
 
 def spmo(
@@ -103,9 +149,9 @@ def spmo(
     alpha: float | torch.Tensor,
     beta: float | torch.Tensor,
 ) -> torch.Tensor:
-    """``sum_m max(L_mean, alpha L_worst) + beta (L_mean + alpha L_worst)`` (statistics form)."""
+    """``max(L_mean, alpha L_worst) + beta (L_mean + alpha L_worst)`` per column."""
     weighted = alpha * worst
-    return (torch.maximum(mean, weighted) + beta * (mean + weighted)).sum(-1)
+    return torch.maximum(mean, weighted) + beta * (mean + weighted)
 
 
 def spmo_mean_branch(

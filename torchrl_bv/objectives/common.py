@@ -1,0 +1,384 @@
+"""What every torchrl_bv world-model loss shares: keys, masks, reductions, coefficients.
+
+A loss is a statistic of the utopia-shifted per-sample NLLs ``l_i = NLL_i - u`` of a
+:class:`~torchrl_bv.modules.ProbabilisticWorldModel`. A concrete loss subclasses
+:class:`NLLLossBase` and :class:`~torchrl.objectives.LossModule` (in that order), declares
+its settable coefficients in :attr:`NLLLossBase.coefficients` and implements
+:meth:`NLLLossBase._scalarize`, which receives the per-sample losses, their mask and the
+coefficients and returns one objective per model column. Everything else -- keys, the
+collector mask, ``reduction``, metrics, coefficient validation -- is done here, on top of
+the :class:`~torchrl.objectives.LossModule` machinery.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import dispatch
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl_bv.modules.protocol import ProbabilisticWorldModel, check_world_model
+from torchrl_bv.objectives import functional as F
+
+__all__ = ["OUTPUT_KEYS", "REDUCTIONS", "Coefficient", "NLLLossBase"]
+
+#: Accepted values of ``reduction`` (``None`` means ``"mean"``), as in TorchRL.
+REDUCTIONS = ("mean", "sum", "none")
+
+
+@dataclass(frozen=True)
+class _OutputKeys:
+    """Names of the entries of the TensorDict returned by the losses' ``forward``."""
+
+    loss: str = "loss_nll"
+    nll_mean: str = "nll_mean"
+    nll_worst: str = "nll_worst"
+    utopia: str = "utopia"
+    alpha: str = "alpha"
+    beta: str = "beta"
+    spmo_mean_branch: str = "spmo_mean_branch"
+
+
+OUTPUT_KEYS = _OutputKeys()
+
+
+@dataclass(frozen=True)
+class Coefficient:
+    """A loss coefficient: its default, its bounds, and how to explain a bad value.
+
+    Every coefficient a loss declares is a settable buffer (``loss.alpha = 0.3``, checked
+    against these bounds) and a hyperparameter the twin learners may meta-optimise
+    (a :class:`~torchrl_bv.meta.BetaMetaPolicy` name).
+
+    Attributes:
+        default (float): value used when the constructor is not given one.
+        low (float): smallest accepted value.
+        high (float): largest accepted value (``math.inf`` for none).
+        low_open (bool): ``low`` itself is excluded. Defaults to ``False``.
+        hint (str): appended to the error message of an out-of-range value.
+
+    Examples:
+        >>> Coefficient(0.5, 0.0, 1.0).check("alpha", 0.25)
+        0.25
+        >>> Coefficient(0.5, 0.0, 1.0).check("alpha", 2)
+        Traceback (most recent call last):
+        ...
+        ValueError: alpha must be in [0, 1], got 2.0.
+    """
+
+    default: float
+    low: float
+    high: float
+    low_open: bool = False
+    hint: str = ""
+
+    def check(self, name: str, value: float | torch.Tensor) -> float:
+        """Returns ``value`` as a float, or raises :class:`ValueError` naming ``name``."""
+        if isinstance(value, torch.Tensor):
+            if value.numel() != 1:
+                raise ValueError(
+                    f"{name} must be a scalar, got a tensor of shape {tuple(value.shape)}."
+                )
+            number = float(value.detach())
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            number = float(value)
+        else:
+            raise ValueError(f"{name} must be a float or a scalar tensor, got {value!r}.")
+        above_low = number > self.low if self.low_open else number >= self.low
+        if not (math.isfinite(number) and above_low and number <= self.high):
+            raise ValueError(f"{name} must be {self._describe()}{self.hint}, got {number!r}.")
+        return number
+
+    def _describe(self) -> str:
+        low = f"{self.low:g}"
+        if math.isinf(self.high):
+            return f"finite and {'>' if self.low_open else '>='} {low}"
+        return f"in {'(' if self.low_open else '['}{low}, {self.high:g}]"
+
+
+class NLLLossBase:
+    """Base of the world-model losses; place it before ``LossModule`` in the bases.
+
+    (TorchRL's loss metaclass wraps ``forward`` once per class of the hierarchy; keeping
+    the shared code in a plain base wraps the hot path once per concrete loss.)
+
+    Subclasses set :attr:`coefficients` and implement :meth:`_scalarize`. The losses
+    follow TorchRL's conventions: keys are set with :meth:`set_keys`; the validity masks
+    TorchRL writes (``("collector", "mask")``, see ``loss_mask_key``) and the world
+    model's own per-agent masks exclude samples from every statistic; ``reduction`` is
+    ``None``/``"mean"`` (the loss's statistic), ``"sum"`` (the statistic times the
+    number of valid samples, so the sum of ``l_i`` for the Mean loss) or ``"none"`` (the
+    per-sample ``l_i`` summed over model columns, shaped like the input's batch, zero
+    where masked); the loss can be called with keyword tensors
+    (``loss(observation=..., action=..., next_observation=...)``).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable TensorDict keys; they are the world model's keys.
+
+        :meth:`set_keys` forwards to the world model's ``set_keys``, so the defaults
+        follow the model's ``group`` (e.g. ``("adversary", "observation")``).
+
+        Attributes:
+            observation (NestedKey): current observation. Defaults to ``"observation"``.
+            action (NestedKey): action. Defaults to ``"action"``.
+            next_observation (NestedKey): recorded next observation. Defaults to
+                ``("next", "observation")``.
+            mask (NestedKey): optional per-sample (per-agent) validity read by the world
+                model. Defaults to ``"mask"``.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        next_observation: NestedKey = ("next", "observation")
+        mask: NestedKey = "mask"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    world_model: ProbabilisticWorldModel
+
+    #: Settable, meta-optimisable coefficients of this loss: name -> bounds.
+    coefficients: ClassVar[Mapping[str, Coefficient]] = {}
+    #: Constant coefficients reported as metrics (e.g. Worst is alpha = 1 of IDMO).
+    fixed_coefficients: ClassVar[Mapping[str, float]] = {"alpha": 0.0, "beta": 0.0}
+
+    def __init__(
+        self,
+        world_model: nn.Module,
+        *,
+        utopia: float | None = None,
+        reduction: str | None = None,
+        coefficients: Mapping[str, float | torch.Tensor] | None = None,
+        bounds: Mapping[str, Coefficient] | None = None,
+    ) -> None:
+        check_world_model(world_model)
+        if utopia is not None and (
+            isinstance(utopia, bool)
+            or not isinstance(utopia, (int, float))
+            or not math.isfinite(utopia)
+        ):
+            raise ValueError(f"utopia must be None or a finite float, got {utopia!r}.")
+        reduction = "mean" if reduction is None else reduction
+        if reduction not in REDUCTIONS:
+            raise ValueError(f"reduction must be None or one of {REDUCTIONS}, got {reduction!r}.")
+        self._bounds = {**self.coefficients, **(bounds or {})}
+        values = {name: spec.default for name, spec in self._bounds.items()}
+        values.update(coefficients or {})
+        values = {name: self._bounds[name].check(name, v) for name, v in values.items()}
+        super().__init__()
+        self.world_model = world_model
+        self.utopia = None if utopia is None else float(utopia)
+        self.reduction = reduction
+        for name, value in values.items():
+            self.register_coeff_buffer(name, value, dtype=torch.get_default_dtype())
+        metrics = [*OUTPUT_KEYS.__dict__.values(), *self.coefficients]
+        self.out_keys = list(dict.fromkeys(metrics + self._extra_out_keys()))
+        self._sync_keys()
+
+    # ------------------------------------------------------------------ keys
+    def _sync_keys(self) -> None:
+        model = self.world_model
+        subs = model.submodels()
+        if len(subs) == 1:
+            for f in fields(self._AcceptedKeys):
+                setattr(self._tensor_keys, f.name, getattr(subs[0].tensor_keys, f.name))
+        keys = list(getattr(model, "in_keys", []))
+        for sub in subs:
+            keys += [sub.tensor_keys.next_observation, sub.tensor_keys.mask]
+        keys += [k for k in self._loss_mask_keys()]
+        self.in_keys = list(dict.fromkeys(keys))
+
+    def set_keys(self, **kwargs: NestedKey | None) -> None:
+        """Renames TensorDict keys on the wrapped world model (``None`` restores a default).
+
+        Raises:
+            ValueError: for an unknown key name, or when the world model has several
+                groups (set the keys on each group's model).
+        """
+        accepted = {f.name for f in fields(self._AcceptedKeys)}
+        unknown = set(kwargs) - accepted
+        if unknown:
+            raise ValueError(
+                f"{sorted(unknown)} are not accepted tensordict keys; accepted keys are "
+                f"{sorted(accepted)}."
+            )
+        subs = self.world_model.submodels()
+        if len(subs) != 1:
+            raise ValueError(
+                f"set_keys needs a world model with one group; for a "
+                f"{type(self.world_model).__name__} set the keys on each group's model."
+            )
+        subs[0].set_keys(**kwargs)
+        self._sync_keys()
+
+    @property
+    def loss_mask_key(self):  # noqa: D102 (documented by LossModule)
+        return self._loss_mask_key
+
+    @loss_mask_key.setter
+    def loss_mask_key(self, value) -> None:
+        super(NLLLossBase, type(self)).loss_mask_key.fset(self, value)
+        if "_tensor_keys" in self.__dict__:
+            self._sync_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    # -------------------------------------------------------- LossModule API
+    @property
+    def functional(self) -> bool:
+        """``False``: the world model keeps its own parameters (TorchRL's stateful mode).
+
+        So :meth:`get_stateful_net` returns the model itself (``copy=True`` is refused,
+        as for every non-functional TorchRL loss) and :meth:`from_stateful_net` loads a
+        state dict into it.
+        """
+        return False
+
+    def reset_parameters_recursive(self) -> None:
+        """Re-initialises the parameters of every network of the loss (the world model)."""
+        for name, module in self.named_children():
+            self._reset_module_parameters(name, module)
+
+    # ------------------------------------------------------------------ masks
+    def valid_mask(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """Validity of every sample and model column, ``[*B, M]`` (``None``: all valid).
+
+        The world model's own (per-agent) mask, combined with the loss masks TorchRL
+        writes (``loss_mask_key``; by default ``("collector", "mask")`` and
+        ``"shifted_valid"``), which are per sample (``[*B]`` or ``[*B, 1]``).
+        """
+        mask = self.world_model.agent_mask(tensordict)
+        for key in self._loss_mask_keys():
+            sample = tensordict.get(key, None)
+            if sample is None:
+                continue
+            sample = sample.to(torch.bool).reshape(*tensordict.batch_size, 1)
+            if mask is None:
+                shape = (*tensordict.batch_size, self.world_model.num_columns)
+                mask = sample.expand(shape)
+            else:
+                mask = mask & sample
+        return mask
+
+    # ------------------------------------------------------------------ maths
+    def _scalarize(
+        self, loss: torch.Tensor, mask: torch.Tensor | None, **coefficients
+    ) -> torch.Tensor:
+        """The objective of every column, ``[M]``, from shifted per-sample losses.
+
+        Args:
+            loss (Tensor): ``[*B, M]`` utopia-shifted losses ``l_i`` (0 where masked).
+            mask (Tensor, optional): ``[*B, M]`` boolean validity.
+            **coefficients: one value per name of :attr:`coefficients` (floats, 0-d
+                tensors, or ``[M]`` tensors: one value per column).
+        """
+        raise NotImplementedError
+
+    def _extra_out_keys(self) -> list[str]:
+        return []
+
+    def _extra_metrics(self, loss, mask, coefficients) -> dict[str, torch.Tensor]:
+        """Detached metrics besides the NLL statistics and the coefficients."""
+        return {}
+
+    def coefficient_values(self) -> dict[str, torch.Tensor]:
+        """The current value of every declared coefficient (the buffers)."""
+        return {name: getattr(self, name) for name in self.coefficients}
+
+    def objective(
+        self,
+        nll: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        alpha: torch.Tensor | float | None = None,
+        beta: torch.Tensor | float | None = None,
+        **coefficients: torch.Tensor | float,
+    ) -> torch.Tensor:
+        """The scalar objective from per-sample NLLs; pure and vmappable.
+
+        Args:
+            nll (Tensor): ``[*B, M]`` negative log-likelihoods (``-agent_log_prob``).
+            mask (Tensor, optional): ``[*B, M]`` boolean validity.
+            alpha, beta, **coefficients: overrides of this loss's coefficients, e.g. one
+                ``alpha`` per vmapped twin or an ``[M]`` tensor (one per column); ``None``
+                keeps the loss's value. Names that are not coefficients of this loss are
+                ignored (``alpha`` for the Mean loss).
+
+        Returns:
+            0-d tensor: the columns' objectives, summed.
+        """
+        coefficients.update(alpha=alpha, beta=beta)
+        values = self.coefficient_values()
+        values.update({k: v for k, v in coefficients.items() if k in values and v is not None})
+        shifted, _ = F.utopia_shift(nll, mask, self.utopia)
+        return self._scalarize(shifted, mask, **values).sum(-1)
+
+    # Name used by docs/architecture.md; identical to :meth:`objective`.
+    def loss_from_nll(
+        self, nll: torch.Tensor, mask: torch.Tensor | None = None, **coefficients
+    ) -> torch.Tensor:
+        """Alias of :meth:`objective` (keyword coefficients)."""
+        return self.objective(nll, mask, **coefficients)
+
+    @staticmethod
+    def _metric(value: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor:
+        if isinstance(value, torch.Tensor):
+            return value.detach().clone().to(like.dtype)
+        return torch.tensor(value, dtype=like.dtype, device=like.device)
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Computes the loss on a batch; ``tensordict`` is only read.
+
+        Returns:
+            A TensorDict with ``loss_nll`` (see ``reduction``) and detached metrics:
+            ``nll_mean`` and ``nll_worst`` (raw NLL statistics of the valid samples,
+            per-column values summed over columns), ``utopia`` (summed over columns),
+            the coefficients (``alpha``, ``beta``, ...) and ``spmo_mean_branch``
+            (fraction of columns where ``L_mean >= alpha L_worst``).
+        """
+        nll = -self.world_model.agent_log_prob(tensordict)
+        mask = self.valid_mask(tensordict)
+        shifted, u = F.utopia_shift(nll, mask, self.utopia)
+        coefficients = self.coefficient_values()
+        if self.reduction == "none":
+            loss = shifted.sum(-1)
+        else:
+            loss = self._scalarize(shifted, mask, **coefficients)
+            if self.reduction == "sum":
+                loss = loss * F.column_count(shifted, mask)
+            loss = loss.sum(-1)
+        with torch.no_grad():  # metrics: few ops, they are on the training hot path
+            mean = F.column_mean(shifted, mask)
+            worst = F.column_worst(shifted, mask)
+            utopia = u.sum()
+            reported = {**self.fixed_coefficients, **coefficients}
+            out = {
+                OUTPUT_KEYS.loss: loss,
+                # raw statistics = shifted ones + utopia point
+                OUTPUT_KEYS.nll_mean: mean.sum() + utopia,
+                OUTPUT_KEYS.nll_worst: worst.sum() + utopia,
+                OUTPUT_KEYS.utopia: utopia,
+                **{name: self._metric(v, nll) for name, v in reported.items()},
+                OUTPUT_KEYS.spmo_mean_branch: F.spmo_mean_branch(mean, worst, reported["alpha"]),
+                **self._extra_metrics(shifted, mask, coefficients),
+            }
+        return TensorDict._new_unsafe(out, batch_size=torch.Size([]))
+
+    def __setattr__(self, name: str, value) -> None:
+        bounds = self.__dict__.get("_bounds")
+        buffers = self.__dict__.get("_buffers")
+        if bounds is not None and name in bounds and buffers is not None and name in buffers:
+            bounds[name].check(name, value)
+            # In place, like torchrl does for floats: device/dtype and aliases stay valid.
+            with torch.no_grad():
+                buffers[name].copy_(torch.as_tensor(value).reshape(buffers[name].shape))
+            return
+        super().__setattr__(name, value)
