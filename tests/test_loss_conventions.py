@@ -19,7 +19,15 @@ from torchrl.modules.distributions import IndependentNormal
 from torchrl.objectives import BCLoss
 
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
-from torchrl_bv.objectives import IDMOLoss, MeanNLLLoss, SPMOLoss, WorstNLLLoss
+from torchrl_bv.objectives import (
+    CVaRIDMOLoss,
+    CVaRNLLLoss,
+    CVaRSPMOLoss,
+    IDMOLoss,
+    MeanNLLLoss,
+    SPMOLoss,
+    WorstNLLLoss,
+)
 
 OBS, ACT = 3, 2
 LOSSES = {
@@ -27,6 +35,9 @@ LOSSES = {
     "worst": (WorstNLLLoss, {}),
     "idmo": (IDMOLoss, {"alpha": 0.4}),
     "spmo": (SPMOLoss, {"alpha": 0.4, "beta": 0.1}),
+    "cvar": (CVaRNLLLoss, {"q": 0.3}),
+    "cvar_idmo": (CVaRIDMOLoss, {"alpha": 0.4, "q": 0.3}),
+    "cvar_spmo": (CVaRSPMOLoss, {"alpha": 0.4, "beta": 0.1, "q": 0.3}),
 }
 DEFAULT_KEYS = {
     "observation": "observation",
@@ -58,14 +69,13 @@ def transitions(*batch: int, seed: int = 0, dtype=torch.float32) -> TensorDict:
 def make_bc_loss(**kwargs) -> BCLoss:
     torch.manual_seed(0)
     net = TensorDictModule(
-        torch.nn.Sequential(MLP(in_features=OBS, out_features=2 * ACT, num_cells=[8]),
-                            NormalParamExtractor()),
+        torch.nn.Sequential(
+            MLP(in_features=OBS, out_features=2 * ACT, num_cells=[8]), NormalParamExtractor()
+        ),
         in_keys=["observation"],
         out_keys=["loc", "scale"],
     )
-    actor = ProbabilisticActor(
-        net, in_keys=["loc", "scale"], distribution_class=IndependentNormal
-    )
+    actor = ProbabilisticActor(net, in_keys=["loc", "scale"], distribution_class=IndependentNormal)
     return BCLoss(actor, **kwargs)
 
 
@@ -80,7 +90,7 @@ def loss_key(name: str) -> str:
     return "loss_bc" if name == "bc" else "loss_nll"
 
 
-class _check_td_steady:
+class CheckTdSteady:  # TorchRL's _check_td_steady
     """The input TensorDict is neither modified nor extended by the loss."""
 
     def __init__(self, td):
@@ -98,7 +108,7 @@ class _check_td_steady:
 @pytest.mark.parametrize("name", ALL)
 def test_td_steady(name):
     loss, td = build(name), transitions(16)
-    with _check_td_steady(td):
+    with CheckTdSteady(td):
         loss(td)
 
 
@@ -125,7 +135,9 @@ def test_set_keys_one_at_a_time_and_all_at_once(name):
     loss.set_keys(observation="obs", action="act", next_observation=("nxt", "obs"))
     td = transitions(8)
     renamed = TensorDict(
-        obs=td["observation"], act=td["action"], nxt={"obs": td["next", "observation"]},
+        obs=td["observation"],
+        act=td["action"],
+        nxt={"obs": td["next", "observation"]},
         batch_size=[8],
     )
     torch.testing.assert_close(loss(renamed)["loss_nll"], build(name)(td)["loss_nll"])
@@ -271,10 +283,12 @@ def two_groups(seed=0):
     torch.manual_seed(seed)
     return MultiGroupWorldModel(
         {
-            "adversary": GaussianWorldModel(4, 5, group="adversary", n_agents=2,
-                                            discrete_actions=True, hidden_sizes=(8,)),
-            "agent": GaussianWorldModel(3, 5, group="agent", n_agents=1,
-                                        discrete_actions=True, hidden_sizes=(8,)),
+            "adversary": GaussianWorldModel(
+                4, 5, group="adversary", n_agents=2, discrete_actions=True, hidden_sizes=(8,)
+            ),
+            "agent": GaussianWorldModel(
+                3, 5, group="agent", n_agents=1, discrete_actions=True, hidden_sizes=(8,)
+            ),
         }
     )
 
@@ -283,13 +297,17 @@ def group_data(n=10, seed=0):
     g = torch.Generator().manual_seed(seed)
 
     def group(a, d):
-        return {"observation": torch.randn(n, a, d, generator=g),
-                "action": torch.randint(5, (n, a), generator=g)}
+        return {
+            "observation": torch.randn(n, a, d, generator=g),
+            "action": torch.randint(5, (n, a), generator=g),
+        }
 
     td = TensorDict({"adversary": group(2, 4), "agent": group(1, 3)}, batch_size=[n])
     td["next"] = TensorDict(
-        {"adversary": {"observation": torch.randn(n, 2, 4, generator=g)},
-         "agent": {"observation": torch.randn(n, 1, 3, generator=g)}},
+        {
+            "adversary": {"observation": torch.randn(n, 2, 4, generator=g)},
+            "agent": {"observation": torch.randn(n, 1, 3, generator=g)},
+        },
         batch_size=[n],
     )
     return td
@@ -309,18 +327,29 @@ def test_group_mask_and_collector_mask_combine(name):
     nll = -model.agent_log_prob(td).detach()
     valid = torch.cat([agent_mask, torch.ones(10, 1, dtype=torch.bool)], -1)
     valid &= (torch.arange(10) < 8).unsqueeze(-1)
-    means, worsts = [], []
+    means, worsts, cvars = [], [], []
     for m in range(3):
         column = nll[valid[:, m], m]
         column = column - column.min()
         means.append(column.mean())
         worsts.append(column.max())
-    mean, worst = torch.stack(means), torch.stack(worsts)
+        tail = column.sort(descending=True).values
+        t = max(0.3 * len(tail), 1.0)  # CVaR: floor(t) worst in full, then a fraction
+        weights = torch.tensor([min(1.0, max(t - j, 0.0)) for j in range(len(tail))])
+        cvars.append((weights * tail).sum() / t)
+    mean, worst, cvar = torch.stack(means), torch.stack(worsts), torch.stack(cvars)
+
+    def spmo(risk):
+        return (torch.maximum(mean, 0.4 * risk) + 0.1 * (mean + 0.4 * risk)).sum()
+
     expected = {
         "mean": mean.sum(),
         "worst": worst.sum(),
         "idmo": (mean + 0.4 * worst).sum(),
-        "spmo": (torch.maximum(mean, 0.4 * worst) + 0.1 * (mean + 0.4 * worst)).sum(),
+        "spmo": spmo(worst),
+        "cvar": cvar.sum(),
+        "cvar_idmo": (mean + 0.4 * cvar).sum(),
+        "cvar_spmo": spmo(cvar),
     }[name]
     torch.testing.assert_close(out["loss_nll"].detach(), expected)
 

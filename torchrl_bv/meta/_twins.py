@@ -37,41 +37,46 @@ TWINS = 2
 GROUP_SEPARATOR = "_"
 
 
-def coefficient_index(world_model: nn.Module, names: list[str]) -> dict[str, int | torch.Tensor]:
-    """Maps the loss keywords (``alpha``, ``beta``) to positions in the hyperparameter vector.
+def coefficient_index(loss_module: LossModule, names: list[str]) -> dict[str, int | torch.Tensor]:
+    """Maps the meta-policy's names to positions in the hyperparameter vector.
 
-    ``"alpha"`` and ``"beta"`` map to their index; per-group names ``"alpha_<group>"`` (one
-    for every agent group of the model) build a per-*column* index tensor ``[M]``, so that
-    each group's columns are trained with their own ``alpha`` (the losses reduce columns
-    independently, so a ``[M]`` alpha is exactly "one alpha per group").
+    The names are read from the loss's declaration (``loss_module.coefficients``, e.g.
+    ``alpha``, ``beta``, ``q``): a declared name maps to its index; per-group names
+    ``"<name>_<group>"`` (one for every agent group of the model) build a per-*column*
+    index tensor ``[M]``, so that each group's columns are trained with their own value
+    (the losses reduce columns independently, so a ``[M]`` coefficient is exactly "one
+    value per group").
 
     Raises:
-        ValueError: for an unknown name, a group the model does not have, or a per-group
-            alpha that leaves a group out (or is mixed with a plain ``"alpha"``).
+        ValueError: for a name the loss does not declare, a group the model does not
+            have, or per-group names that leave a group out (or are mixed with the plain
+            name).
     """
+    declared = list(getattr(loss_module, "coefficients", {}))
+    groups = [(sub.group, sub.num_columns) for sub in loss_module.world_model.submodels()]
     index: dict[str, int | torch.Tensor] = {}
-    groups = [(sub.group, sub.num_columns) for sub in world_model.submodels()]
-    per_group = {}
+    per_group: dict[str, dict[str, int]] = {}
     for i, name in enumerate(names):
-        if name in ("alpha", "beta"):
+        if name in declared:
             index[name] = i
-        elif name.startswith(f"alpha{GROUP_SEPARATOR}"):
-            per_group[name.split(GROUP_SEPARATOR, 1)[1]] = i
-        else:
+            continue
+        base = next((c for c in declared if name.startswith(f"{c}{GROUP_SEPARATOR}")), None)
+        if base is None:
             raise ValueError(
-                f"policy name {name!r} is not a loss hyperparameter; expected 'alpha', 'beta' "
-                f"or 'alpha{GROUP_SEPARATOR}<group>'"
+                f"policy name {name!r} is not a coefficient of {type(loss_module).__name__}; "
+                f"expected one of {declared} or '<name>{GROUP_SEPARATOR}<group>'"
             )
-    if per_group:
-        known = [g for g, _ in groups]
-        if "alpha" in index or set(per_group) != set(known):
+        per_group.setdefault(base, {})[name[len(base) + 1 :]] = i
+    known = [g for g, _ in groups]
+    for base, by_group in per_group.items():
+        if base in index or set(by_group) != set(known):
             raise ValueError(
-                f"per-group alphas must name every group of the model exactly once, without a "
-                f"plain 'alpha': expected {[f'alpha{GROUP_SEPARATOR}{g}' for g in known]}, got "
-                f"{[f'alpha{GROUP_SEPARATOR}{g}' for g in per_group]}"
+                f"per-group {base}s must name every group of the model exactly once, without "
+                f"a plain {base!r}: expected {[f'{base}{GROUP_SEPARATOR}{g}' for g in known]}, "
+                f"got {[f'{base}{GROUP_SEPARATOR}{g}' for g in by_group]}"
             )
-        columns = [per_group[g] for g, count in groups for _ in range(count)]
-        index["alpha"] = torch.tensor(columns, dtype=torch.long)
+        columns = [by_group[g] for g, count in groups for _ in range(count)]
+        index[base] = torch.tensor(columns, dtype=torch.long)
     return index
 
 
@@ -82,7 +87,7 @@ class _TwinsBase(ABC):
         self.world_model = world_model
         self.loss_module = loss_module
         self.names = list(names)
-        self.index = coefficient_index(world_model, self.names)
+        self.index = coefficient_index(loss_module, self.names)
         self.model_params = dict(world_model.named_parameters())
 
     @abstractmethod

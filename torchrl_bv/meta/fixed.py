@@ -20,10 +20,9 @@ __all__ = ["FixedAlphaTrainer"]
 
 
 def _coefficient(loss_module: LossModule, name: str) -> float:
-    value = getattr(loss_module, name, None)
-    if value is None:  # Mean / Worst report their implied (alpha, beta) as class constants.
-        value = getattr(loss_module, f"_fixed_{name}", math.nan)
-    return float(value)
+    # Mean / Worst report their implied (alpha, beta) as class constants.
+    values = {**loss_module.fixed_coefficients, **loss_module.coefficient_values()}
+    return float(values.get(name, math.nan))
 
 
 class FixedAlphaTrainer(EpochTrainerBase):
@@ -129,8 +128,9 @@ class FixedAlphaTrainer(EpochTrainerBase):
             LOG_KEYS.train_nll_worst: float(worst_sum.mean() / len(batches)),
             LOG_KEYS.val_meta: self._meta(val_data),
         }
-        if hasattr(loss, "beta"):
-            stats[LOG_KEYS.mean("beta")] = _coefficient(loss, "beta")
+        for name in loss.coefficients:  # the loss's own coefficients (beta, q, ...)
+            if name != "alpha":
+                stats[LOG_KEYS.mean(name)] = _coefficient(loss, name)
         stats.update(self._validation_statistics(val_data))
         return stats
 

@@ -48,18 +48,21 @@ class TwinMetaOptimizer(EpochTrainerBase):
     anything is overwritten.
 
     Args:
-        loss_module: an :class:`~torchrl_bv.objectives.IDMOLoss` or
-            :class:`~torchrl_bv.objectives.SPMOLoss` around the world model (single- or
-            multi-agent); its ``objective(nll, mask, alpha, beta)`` is called with one
-            coefficient per twin (and column).
+        loss_module: a loss with meta-optimisable coefficients (e.g.
+            :class:`~torchrl_bv.objectives.IDMOLoss`, :class:`~torchrl_bv.objectives.SPMOLoss`
+            or a CVaR loss) around the world model (single- or multi-agent); its
+            ``objective(nll, mask, **coefficients)`` is called with one value per twin
+            (and column).
         meta_objective: callable ``(world_model, validation_data) -> float``, lower is
             better (e.g. :class:`~torchrl_bv.meta.WeightedMeanWorst`).
 
     Keyword Args:
-        policy: the meta-policy; its names are loss hyperparameters: ``"alpha"``,
-            ``"beta"`` (SPMO), or one ``"alpha_<group>"`` per agent group of a
-            multi-group model (each group trained with its own alpha). Defaults to
-            ``BetaMetaPolicy({"alpha": (0, 1)})``.
+        policy: the meta-policy; its names are coefficients the loss declares in
+            ``loss_module.coefficients`` (``"alpha"``, ``"beta"`` for SPMO, ``"q"`` for
+            the CVaR losses), or one ``"<name>_<group>"`` per agent group of a
+            multi-group model (each group trained with its own value). Defaults to
+            ``BetaMetaPolicy({"alpha": (0, 1)})`` (``{"q": (0, 1)}`` for
+            :class:`~torchrl_bv.objectives.CVaRNLLLoss`).
         lr: learning rate of the world model's optimiser. Defaults to ``1e-4``.
         meta_lr: t-Adam learning rate of the meta-policy. Defaults to ``1e-4``.
         batch_size: mini-batch size. Defaults to ``64``.
@@ -132,19 +135,18 @@ class TwinMetaOptimizer(EpochTrainerBase):
             drop_last=drop_last,
             val_statistics=val_statistics,
         )
-        if not hasattr(loss_module, "alpha"):
+        declared = list(getattr(loss_module, "coefficients", {}))
+        if not declared:
             raise ValueError(
-                f"loss_module must have an alpha to meta-optimise (IDMOLoss or SPMOLoss), got "
-                f"{type(loss_module).__name__}; train Mean/Worst with FixedAlphaTrainer"
+                f"loss_module must declare coefficients to meta-optimise (e.g. IDMOLoss, "
+                f"SPMOLoss, CVaRNLLLoss), got {type(loss_module).__name__}; train Mean/Worst "
+                "with FixedAlphaTrainer"
             )
-        policy = BetaMetaPolicy() if policy is None else policy
+        if policy is None:  # alpha, or else the loss's first coefficient, over [0, 1]
+            policy = BetaMetaPolicy({"alpha" if "alpha" in declared else declared[0]: (0, 1)})
         if not isinstance(policy, BetaMetaPolicy):
             raise ValueError(f"policy must be a BetaMetaPolicy, got {type(policy).__name__}")
-        coefficient_index(self.world_model, list(policy.names))  # validates the names
-        if "beta" in policy.names and not hasattr(loss_module, "beta"):
-            raise ValueError(
-                f"policy has a 'beta' but {type(loss_module).__name__} has no beta (use SPMOLoss)"
-            )
+        coefficient_index(loss_module, list(policy.names))  # validates the names
         if (
             isinstance(warmup_epochs, bool)
             or not isinstance(warmup_epochs, int)

@@ -247,8 +247,12 @@ class GaussianWorldModel(TensorDictModuleBase):
     # ------------------------------------------------------------- core maths
     def _encode_action(self, action: torch.Tensor, observation: torch.Tensor) -> torch.Tensor:
         if self.discrete_actions and not action.is_floating_point():
-            if action.ndim < observation.ndim - 1 or action.ndim > observation.ndim or (
-                action.ndim == observation.ndim and action.shape[-1] not in (1, self.action_dim)
+            if (
+                action.ndim < observation.ndim - 1
+                or action.ndim > observation.ndim
+                or (
+                    action.ndim == observation.ndim and action.shape[-1] not in (1, self.action_dim)
+                )
             ):
                 raise ValueError(
                     f"discrete action ({self._tensor_keys.action!r}) must be indices (shape "

@@ -213,7 +213,8 @@ class DistributionWorldModel(TensorDictModuleBase):
                 f"are {list(accepted)} (observation/action are the module's in_keys)."
             )
         for name, value in kwargs.items():
-            setattr(self.tensor_keys, name, getattr(self._defaults, name) if value is None else value)
+            default = getattr(self._defaults, name)
+            setattr(self.tensor_keys, name, default if value is None else value)
         return self
 
     def agent_mask(self, tensordict: TensorDictBase) -> torch.Tensor | None:
@@ -228,8 +229,11 @@ class DistributionWorldModel(TensorDictModuleBase):
         mask = self.agent_mask(tensordict)
         if mask is not None:
             valid = mask.squeeze(-1) if self.n_agents is None else mask
-            keys = (self.tensor_keys.observation, self.tensor_keys.action,
-                    self.tensor_keys.next_observation)
+            keys = (
+                self.tensor_keys.observation,
+                self.tensor_keys.action,
+                self.tensor_keys.next_observation,
+            )
             for key in keys:
                 value = td.get(key)
                 v = valid.reshape(*valid.shape, *(1,) * (value.ndim - valid.ndim))
@@ -249,4 +253,3 @@ class DistributionWorldModel(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Runs the wrapped module (it writes its own outputs)."""
         return self.module(tensordict)
-

@@ -2,6 +2,7 @@
 
 from torchrl_bv.objectives import functional
 from torchrl_bv.objectives.common import OUTPUT_KEYS, REDUCTIONS, Coefficient, NLLLossBase
+from torchrl_bv.objectives.cvar_losses import CVaRIDMOLoss, CVaRNLLLoss, CVaRSPMOLoss
 from torchrl_bv.objectives.nll_losses import (
     IDMOLoss,
     MeanNLLLoss,
@@ -12,6 +13,9 @@ from torchrl_bv.objectives.nll_losses import (
 __all__ = [
     "OUTPUT_KEYS",
     "REDUCTIONS",
+    "CVaRIDMOLoss",
+    "CVaRNLLLoss",
+    "CVaRSPMOLoss",
     "Coefficient",
     "IDMOLoss",
     "MeanNLLLoss",

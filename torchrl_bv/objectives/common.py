@@ -285,8 +285,15 @@ class NLLLossBase:
     def _extra_out_keys(self) -> list[str]:
         return []
 
-    def _extra_metrics(self, loss, mask, coefficients) -> dict[str, torch.Tensor]:
-        """Detached metrics besides the NLL statistics and the coefficients."""
+    def _extra_metrics(self, loss, mask, utopia, coefficients) -> dict[str, torch.Tensor]:
+        """Detached metrics besides the NLL statistics and the coefficients.
+
+        Args:
+            loss (Tensor): ``[*B, M]`` shifted losses, as for :meth:`_scalarize`.
+            mask (Tensor, optional): ``[*B, M]`` validity, as for :meth:`_scalarize`.
+            utopia (Tensor): ``[M]`` utopia point of every column.
+            coefficients (dict): the coefficients the loss was computed with.
+        """
         return {}
 
     def coefficient_values(self) -> dict[str, torch.Tensor]:
@@ -306,10 +313,11 @@ class NLLLossBase:
         Args:
             nll (Tensor): ``[*B, M]`` negative log-likelihoods (``-agent_log_prob``).
             mask (Tensor, optional): ``[*B, M]`` boolean validity.
-            alpha, beta, **coefficients: overrides of this loss's coefficients, e.g. one
-                ``alpha`` per vmapped twin or an ``[M]`` tensor (one per column); ``None``
-                keeps the loss's value. Names that are not coefficients of this loss are
-                ignored (``alpha`` for the Mean loss).
+            alpha (Tensor or float, optional): overrides this loss's ``alpha``, e.g. one
+                value per vmapped twin or an ``[M]`` tensor (one per column); ``None``
+                keeps the loss's value. Ignored by a loss without an ``alpha``.
+            beta (Tensor or float, optional): the same for ``beta``.
+            **coefficients: the same for the loss's other coefficients (e.g. ``q``).
 
         Returns:
             0-d tensor: the columns' objectives, summed.
@@ -368,7 +376,7 @@ class NLLLossBase:
                 OUTPUT_KEYS.utopia: utopia,
                 **{name: self._metric(v, nll) for name, v in reported.items()},
                 OUTPUT_KEYS.spmo_mean_branch: F.spmo_mean_branch(mean, worst, reported["alpha"]),
-                **self._extra_metrics(shifted, mask, coefficients),
+                **self._extra_metrics(shifted, mask, u, coefficients),
             }
         return TensorDict._new_unsafe(out, batch_size=torch.Size([]))
 

@@ -129,7 +129,7 @@ def column_cvar(
         ordered = ordered.sort(0, descending=True).values
         # Invalid samples sort last and get a zero weight; select them out (0 * -inf).
         ordered = torch.where(torch.isneginf(ordered), torch.zeros_like(ordered), ordered)
-    t = (torch.as_tensor(q, dtype=flat.dtype, device=flat.device) * column_count(flat, mask))
+    t = torch.as_tensor(q, dtype=flat.dtype, device=flat.device) * column_count(flat, mask)
     t = t.clamp_min(1.0)
     rank = torch.arange(flat.shape[0], dtype=flat.dtype, device=flat.device).unsqueeze(-1)
     weights = (t - rank).clamp(0.0, 1.0) / t

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import torch
 from torch import nn
 from torchrl.objectives.common import LossModule
 
@@ -28,9 +27,7 @@ _ALPHA_UNBOUNDED = Coefficient(0.5, 0.0, math.inf)
 
 def _alpha_bounds(allow_alpha_above_one: bool) -> dict[str, Coefficient]:
     if not isinstance(allow_alpha_above_one, bool):
-        raise ValueError(
-            f"allow_alpha_above_one must be a bool, got {allow_alpha_above_one!r}."
-        )
+        raise ValueError(f"allow_alpha_above_one must be a bool, got {allow_alpha_above_one!r}.")
     return {"alpha": _ALPHA_UNBOUNDED} if allow_alpha_above_one else {}
 
 
