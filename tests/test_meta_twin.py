@@ -276,11 +276,11 @@ def test_invalid_arguments():
     train = _single(16)
     model = _single_model(train)
     meta = WeightedMeanWorst(0.5)
-    with pytest.raises(ValueError, match="alpha to meta-optimise"):
+    with pytest.raises(ValueError, match="declare coefficients to meta-optimise"):
         TwinMetaOptimizer(MeanNLLLoss(model), meta)
-    with pytest.raises(ValueError, match="not a loss hyperparameter"):
+    with pytest.raises(ValueError, match="'gamma' is not a coefficient of IDMOLoss"):
         TwinMetaOptimizer(IDMOLoss(model), meta, policy=BetaMetaPolicy({"gamma": (0, 1)}))
-    with pytest.raises(ValueError, match="has no beta"):
+    with pytest.raises(ValueError, match="'beta' is not a coefficient of IDMOLoss"):
         TwinMetaOptimizer(
             IDMOLoss(model), meta, policy=BetaMetaPolicy({"alpha": (0, 1), "beta": (0, 1)})
         )

@@ -13,8 +13,11 @@ from torchrl_bv.experiment.schema import register_schemas
 from torchrl_bv.recipes import RECIPES_DIR
 
 ENVS = ("lunar_lander", "predator_prey")
-METHODS = ("mean", "worst", "idmo", "spmo", "idmo_mo", "spmo_mo")
+METHODS = ("mean", "worst", "idmo", "spmo", "idmo_mo", "spmo_mo", "cvar", "cvar_mo", "cvar_idmo_mo")
 LOSSES = {
+    "cvar": "CVaRNLLLoss",
+    "cvar_mo": "CVaRNLLLoss",
+    "cvar_idmo_mo": "CVaRIDMOLoss",
     "mean": "MeanNLLLoss",
     "worst": "WorstNLLLoss",
     "idmo": "IDMOLoss",
@@ -63,7 +66,8 @@ def test_every_recipe_builds_its_components(compose_train, env, method):
     assert cfg.train.epochs == 2
     if cfg.method.meta:
         policy = build("meta.policy", cfg.meta.policy)
-        assert 0.0 < float(policy.mean().detach()) < 1.0
+        assert all(0.0 < float(m) < 1.0 for m in policy.mean().detach())
+        assert set(policy.names) <= set(loss.coefficients)
 
 
 def test_every_recipe_file_is_listed():

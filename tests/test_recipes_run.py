@@ -95,3 +95,37 @@ def test_optimizer_swapped_from_the_command_line(
     assert status == 0, err
     tadam = json.loads((tmp_path / "tadam" / "results.json").read_text())
     assert tadam["test"]["nll_mean"] != results["test"]["nll_mean"]
+
+
+@pytest.mark.parametrize(
+    "env,method,names",
+    [
+        ("lunar_lander", "cvar", None),
+        ("lunar_lander", "cvar_mo", ["q"]),
+        ("predator_prey", "cvar_mo", ["q"]),
+        ("lunar_lander", "cvar_idmo_mo", ["alpha", "q"]),
+    ],
+)
+def test_cvar_recipes_train_with_a_fixed_or_meta_optimised_level(
+    cli, tmp_path, datasets, env, method, names
+):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        f"recipe={env}/{method}",
+        "profile=smoke",
+        f"dataset.path={datasets[env]}",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert status == 0, err
+    scalars = _scalars(run_dir)
+    if names is None:  # fixed level: logged as the loss's coefficient, never sampled
+        assert list(scalars["q_mean"].values()) == pytest.approx([0.1, 0.1])
+        assert "q_sample" not in scalars
+    else:
+        for name in names:
+            assert sorted(scalars[f"{name}_sample"]) == [0, 1], name
+            assert all(0.0 < v < 1.0 for v in scalars[f"{name}_sample"].values()), name
+        assert "alpha_sample" in scalars if "alpha" in names else "alpha_sample" not in scalars
+    results = json.loads((run_dir / "results.json").read_text())
+    assert all(math.isfinite(results["test"][k]) for k in TEST_KEYS)

@@ -7,8 +7,8 @@ primary configs; ``recipe/``, ``env/``, ``method/``, ``meta_objective/``, ``prof
 
 Examples:
     >>> from torchrl_bv.recipes import RECIPES_DIR
-    >>> sorted(p.name for p in (RECIPES_DIR / "recipe" / "lunar_lander").glob("*.yaml"))
-    ['idmo.yaml', 'idmo_mo.yaml', 'mean.yaml', 'spmo.yaml', 'spmo_mo.yaml', 'worst.yaml']
+    >>> sorted(p.stem for p in (RECIPES_DIR / "recipe" / "lunar_lander").glob("*.yaml"))
+    ['cvar', 'cvar_idmo_mo', 'cvar_mo', 'idmo', 'idmo_mo', 'mean', 'spmo', 'spmo_mo', 'worst']
 """
 
 from pathlib import Path
