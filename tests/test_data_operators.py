@@ -101,7 +101,7 @@ def test_edge_rule_overrides_both_roles(pos, expected):
 
 
 def _reference_actions(adv, prey, limit=0.9):
-    """Slow per-agent loop transcribing the rules (DESIGN.md section 4)."""
+    """Slow per-agent loop transcribing the rules (docs/method.md, section 4)."""
 
     def move(axis, positive):
         return (RIGHT if positive else LEFT) if axis == 0 else (UP if positive else DOWN)

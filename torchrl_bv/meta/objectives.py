@@ -2,7 +2,7 @@
 
 A meta-objective is any callable ``(world_model, validation_data) -> float``; the twin
 scheme never differentiates it. The two provided here are those of the reference
-experiments (``DESIGN.md`` section 3), computed on the raw NLL (no utopia shift),
+experiments (``docs/method.md`` section 3), computed on the raw NLL (no utopia shift),
 under :func:`torch.no_grad` and in batches.
 """
 

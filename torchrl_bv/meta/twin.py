@@ -1,4 +1,4 @@
-"""Twin-learner meta-optimisation of the loss hyperparameters (DESIGN.md section 3)."""
+"""Twin-learner meta-optimisation of the loss hyperparameters (docs/method.md, section 3)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ BASE, SAMPLE = 0, 1
 class TwinMetaOptimizer(EpochTrainerBase):
     r"""Meta-optimises the loss hyperparameters while training the world model (twins).
 
-    Each call of :meth:`train_epoch` follows DESIGN.md section 3 exactly:
+    Each call of :meth:`train_epoch` follows ``docs/method.md`` section 3 exactly:
 
     1. both twins start equal (parameters *and* optimiser state);
     2. the *base* twin trains one epoch with the policy mean :math:`\bar\alpha`, the

@@ -1,4 +1,4 @@
-# torchrl-bv train: one world-model training run (the reference setup, DESIGN.md section 4).
+# torchrl-bv train: one world-model training run (the reference setup, docs/method.md section 4).
 # Read it as the setup table of the study; every value can be overridden on the command line
 # (`torchrl-bv train train.epochs=50 optimizer.lr=3e-4`), and the model, loss, meta-policy and
 # meta-objective `_target_` nodes can be replaced by any class with a compatible signature

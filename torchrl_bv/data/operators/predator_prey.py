@@ -1,4 +1,4 @@
-"""Scripted predator and prey controllers for MPE ``simple_tag`` (DESIGN.md section 4).
+"""Scripted predator and prey controllers for MPE ``simple_tag`` (docs/method.md, section 4).
 
 Observation layout relied on (mpe2 ``simple_tag``, full observability, world units; the
 arena is [-1, 1]^2, where the prey starts to be penalised beyond 0.9)::

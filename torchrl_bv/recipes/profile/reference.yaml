@@ -1,2 +1,2 @@
 # @package _global_
-# The reference budget of the study (DESIGN.md section 4): the values of train.yaml as they are.
+# The reference budget of the study (docs/method.md, section 4): the values of train.yaml as they are.
