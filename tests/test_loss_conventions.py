@@ -383,3 +383,27 @@ def test_wrong_action_width_fails_in_one_line():
     with pytest.raises(ValueError, match=r"indices .* or one-hot of width 5") as err:
         model.agent_log_prob(td)
     assert "\n" not in str(err.value)
+
+
+def test_meta_objectives_and_trainer_statistics_honour_the_collector_mask():
+    from torchrl_bv.meta import OpenLoopNLL, WeightedMeanWorst
+    from torchrl_bv.meta._base import column_stats
+
+    model = make_model()
+    td = transitions(10)
+    padded = td.clone()
+    padded["collector", "mask"] = torch.arange(10) < 7
+    padded["next", "observation"][7:] = torch.nan  # padding may hold anything
+    meta = WeightedMeanWorst(0.5, batch_size=4)  # chunks straddle the padding
+    assert meta(model, padded) == pytest.approx(meta(model, td[:7]))
+    windows = torch.stack([transitions(3, seed=s) for s in range(4)])
+    windows["collector", "mask"] = (
+        torch.tensor([True, False, True, True]).unsqueeze(-1).expand(4, 3)
+    )
+    open_loop = OpenLoopNLL(horizon=1)
+    kept = windows[torch.tensor([0, 2, 3])].exclude("collector")
+    assert open_loop(model, windows) == pytest.approx(open_loop(model, kept))
+    nll = -model.agent_log_prob(padded).detach()
+    mean, worst = column_stats(nll, make_loss("mean", model).valid_mask(padded))
+    torch.testing.assert_close(mean, nll[:7].mean(0))
+    torch.testing.assert_close(worst, nll[:7].amax(0))

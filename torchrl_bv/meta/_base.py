@@ -15,6 +15,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta.objectives import nll_statistics
+from torchrl_bv.objectives import functional as F
 
 __all__ = ["LOG_KEYS", "EpochLogKeys"]
 
@@ -213,12 +214,9 @@ class EpochTrainerBase(ABC):
 
 
 def column_stats(nll: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batch mean and worst raw NLL per column (detached), ``[M]`` each."""
-    nll = nll.detach().reshape(-1, nll.shape[-1])
-    if mask is None:
-        return nll.mean(0), nll.amax(0)
-    mask = mask.reshape(nll.shape)
-    count = mask.sum(0).clamp_min(1).to(nll.dtype)
-    mean = torch.where(mask, nll, torch.zeros_like(nll)).sum(0) / count
-    worst = torch.where(mask, nll, torch.full_like(nll, -torch.inf)).amax(0)
-    return mean, worst
+    """Batch mean and worst raw NLL per column (detached), ``[M]`` each.
+
+    A column without a valid sample has mean 0 and worst ``-inf``.
+    """
+    nll = nll.detach()
+    return F.column_mean(nll, mask), F.column_worst(nll, mask, empty=-math.inf)

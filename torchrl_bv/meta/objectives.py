@@ -8,12 +8,16 @@ under :func:`torch.no_grad` and in batches.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+
+from torchrl_bv.objectives import functional as F
+from torchrl_bv.objectives.common import valid_mask
 
 __all__ = ["MetaObjective", "OpenLoopNLL", "WeightedMeanWorst", "nll_statistics"]
 
@@ -63,16 +67,9 @@ def nll_statistics(
     total = count = worst = None
     for chunk in data.split(batch_size):
         nll = -world_model.agent_log_prob(chunk)
-        nll = nll.reshape(-1, nll.shape[-1])
-        mask = world_model.agent_mask(chunk)
-        if mask is None:
-            chunk_total, chunk_count = nll.sum(0), torch.full_like(nll[0], nll.shape[0])
-            chunk_worst = nll.amax(0)
-        else:
-            mask = mask.reshape(nll.shape)
-            chunk_total = torch.where(mask, nll, torch.zeros_like(nll)).sum(0)
-            chunk_count = mask.sum(0).to(nll.dtype)
-            chunk_worst = torch.where(mask, nll, torch.full_like(nll, -torch.inf)).amax(0)
+        mask = valid_mask(world_model, chunk)
+        chunk_total, chunk_count = F.column_sum(nll, mask), F.column_count(nll, mask)
+        chunk_worst = F.column_worst(nll, mask, empty=-math.inf)
         if total is None:
             total, count, worst = chunk_total, chunk_count, chunk_worst
         else:
@@ -253,11 +250,8 @@ class OpenLoopNLL:
         with torch.no_grad():
             for chunk in windows.split(self.batch_size):
                 nll = self.column_nll(world_model, chunk)
-                mask = world_model.agent_mask(chunk[:, self.horizon])
-                if mask is None:
-                    mask = torch.ones_like(nll, dtype=torch.bool)
-                chunk_total = torch.where(mask, nll, torch.zeros_like(nll)).sum(0)
-                chunk_count = mask.sum(0).to(nll.dtype)
+                mask = valid_mask(world_model, chunk[:, self.horizon])
+                chunk_total, chunk_count = F.column_sum(nll, mask), F.column_count(nll, mask)
                 total = chunk_total if total is None else total + chunk_total
                 count = chunk_count if count is None else count + chunk_count
         if total is None:

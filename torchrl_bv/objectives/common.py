@@ -13,7 +13,7 @@ the :class:`~torchrl.objectives.LossModule` machinery.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
@@ -22,11 +22,12 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torch import nn
+from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
 from torchrl_bv.modules.protocol import ProbabilisticWorldModel, check_world_model
 from torchrl_bv.objectives import functional as F
 
-__all__ = ["OUTPUT_KEYS", "REDUCTIONS", "Coefficient", "NLLLossBase"]
+__all__ = ["OUTPUT_KEYS", "REDUCTIONS", "Coefficient", "NLLLossBase", "valid_mask"]
 
 #: Accepted values of ``reduction`` (``None`` means ``"mean"``), as in TorchRL.
 REDUCTIONS = ("mean", "sum", "none")
@@ -100,6 +101,40 @@ class Coefficient:
         if math.isinf(self.high):
             return f"finite and {'>' if self.low_open else '>='} {low}"
         return f"in {'(' if self.low_open else '['}{low}, {self.high:g}]"
+
+
+def valid_mask(
+    world_model: ProbabilisticWorldModel,
+    tensordict: TensorDictBase,
+    sample_mask_keys: Sequence[NestedKey] = AUTO_LOSS_MASK_KEYS,
+) -> torch.Tensor | None:
+    """Validity of every sample and model column, ``[*B, M]`` (``None``: all valid).
+
+    The world model's own (per-agent) mask, combined with the per-sample masks
+    (``[*B]`` or ``[*B, 1]``) found at ``sample_mask_keys``, by default those TorchRL
+    writes: ``("collector", "mask")`` (padded trajectories) and ``"shifted_valid"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> model = GaussianWorldModel(2, 1, hidden_sizes=(4,))
+        >>> td = TensorDict({"observation": torch.zeros(3, 2),
+        ...                  ("collector", "mask"): torch.tensor([True, True, False])}, [3])
+        >>> valid_mask(model, td).squeeze(-1)
+        tensor([ True,  True, False])
+    """
+    mask = world_model.agent_mask(tensordict)
+    for key in sample_mask_keys:
+        sample = tensordict.get(key, None)
+        if sample is None:
+            continue
+        sample = sample.to(torch.bool).reshape(*tensordict.batch_size, 1)
+        if mask is None:
+            mask = sample.expand(*tensordict.batch_size, world_model.num_columns)
+        else:
+            mask = mask & sample
+    return mask
 
 
 class NLLLossBase:
@@ -251,22 +286,10 @@ class NLLLossBase:
     def valid_mask(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         """Validity of every sample and model column, ``[*B, M]`` (``None``: all valid).
 
-        The world model's own (per-agent) mask, combined with the loss masks TorchRL
-        writes (``loss_mask_key``; by default ``("collector", "mask")`` and
-        ``"shifted_valid"``), which are per sample (``[*B]`` or ``[*B, 1]``).
+        :func:`valid_mask` with this loss's ``loss_mask_key`` (by default TorchRL's
+        ``("collector", "mask")`` and ``"shifted_valid"``).
         """
-        mask = self.world_model.agent_mask(tensordict)
-        for key in self._loss_mask_keys():
-            sample = tensordict.get(key, None)
-            if sample is None:
-                continue
-            sample = sample.to(torch.bool).reshape(*tensordict.batch_size, 1)
-            if mask is None:
-                shape = (*tensordict.batch_size, self.world_model.num_columns)
-                mask = sample.expand(shape)
-            else:
-                mask = mask & sample
-        return mask
+        return valid_mask(self.world_model, tensordict, self._loss_mask_keys())
 
     # ------------------------------------------------------------------ maths
     def _scalarize(

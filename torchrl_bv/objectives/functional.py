@@ -28,6 +28,7 @@ __all__ = [
     "column_count",
     "column_cvar",
     "column_mean",
+    "column_sum",
     "column_worst",
     "idmo",
     "spmo",
@@ -83,24 +84,36 @@ def column_count(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.
     return _flat(mask).sum(0).to(flat.dtype)
 
 
-def column_mean(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Per-column mean over the batch dims of valid samples: ``[*B, M] -> [M]``."""
+def column_sum(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-column sum over valid samples: ``[*B, M] -> [M]`` (masked entries may be NaN)."""
     flat = _flat(loss)
     if mask is None:
-        return flat.mean(0)
-    m = _flat(mask)
-    total = torch.where(m, flat, torch.zeros_like(flat)).sum(0)
-    return total / m.sum(0).clamp_min(1).to(flat.dtype)
+        return flat.sum(0)
+    # Select rather than multiply: masked entries may hold non-finite values.
+    return torch.where(_flat(mask), flat, torch.zeros_like(flat)).sum(0)
 
 
-def column_worst(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Per-column maximum over valid samples (0 for a column with none): ``[M]``."""
+def column_mean(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-column mean over the batch dims of valid samples: ``[*B, M] -> [M]``."""
+    if mask is None:
+        return _flat(loss).mean(0)
+    return column_sum(loss, mask) / column_count(loss, mask).clamp_min(1)
+
+
+def column_worst(
+    loss: torch.Tensor, mask: torch.Tensor | None = None, *, empty: float = 0.0
+) -> torch.Tensor:
+    """Per-column maximum over valid samples (``empty`` for a column with none): ``[M]``.
+
+    NaN in a valid sample propagates. ``empty=-math.inf`` gives the identity of a running
+    maximum (e.g. over chunks of a data set).
+    """
     flat = _flat(loss)
     if mask is None:
         return flat.amax(0)
     m = _flat(mask)
     worst = torch.where(m, flat, torch.full_like(flat, -torch.inf)).amax(0)
-    return torch.where(m.any(0), worst, torch.zeros_like(worst))
+    return torch.where(m.any(0), worst, torch.full_like(worst, empty))
 
 
 def column_cvar(
