@@ -109,7 +109,7 @@ def test_cvar_interpolates_between_worst_and_mean():
     worst, mean = WorstNLLLoss(model)(td)["loss_nll"], MeanNLLLoss(model)(td)["loss_nll"]
     torch.testing.assert_close(CVaRNLLLoss(model, q=1 / 20)(td)["loss_nll"], worst)
     torch.testing.assert_close(CVaRNLLLoss(model, q=1.0)(td)["loss_nll"], mean)
-    values = [float(CVaRNLLLoss(model, q=q)(td)["loss_nll"]) for q in (0.1, 0.3, 0.6, 0.9)]
+    values = [CVaRNLLLoss(model, q=q)(td)["loss_nll"].detach().item() for q in (0.1, 0.3, 0.6, 0.9)]
     assert values == sorted(values, reverse=True)
 
 
@@ -182,3 +182,14 @@ def test_twins_refuse_a_name_the_loss_does_not_declare():
         )
     twins = TwinMetaOptimizer(CVaRNLLLoss(model), WeightedMeanWorst(0.5))
     assert list(twins.policy.names) == ["q"]
+
+
+def test_twins_refuse_a_policy_range_outside_the_coefficient_bounds():
+    model = GaussianWorldModel(3, 1, hidden_sizes=(8,))
+    with pytest.raises(ValueError, match=r"range of 'q' is \[0, 2\].*must be in \[0, 1\]"):
+        TwinMetaOptimizer(
+            CVaRNLLLoss(model), WeightedMeanWorst(0.5), policy=BetaMetaPolicy({"q": (0, 2)})
+        )
+    loose = CVaRIDMOLoss(model, allow_alpha_above_one=True)
+    policy = BetaMetaPolicy({"alpha": (0, 3), "q": (0.1, 0.5)})
+    assert TwinMetaOptimizer(loose, WeightedMeanWorst(0.5), policy=policy).policy is policy

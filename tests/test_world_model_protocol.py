@@ -121,14 +121,15 @@ def test_open_loop_nll_rolls_the_torchrl_model_out():
     model = torchrl_model()
     windows = torch.stack([transitions(3, seed=s) for s in range(4)])  # [K=4, L=3]
     # Hand rollout: two steps of the distribution mean, then the NLL of the third target.
-    state = windows[:, 0]["observation"]
-    for j in range(2):
-        step = windows[:, j].clone()
-        step["observation"] = state
-        state = model.get_dist(step).mean
-    last = windows[:, 2].clone()
-    last["observation"] = state
-    expected = float(reference_nll(model, last).mean())
+    with torch.no_grad():
+        state = windows[:, 0]["observation"]
+        for j in range(2):
+            step = windows[:, j].clone()
+            step["observation"] = state
+            state = model.get_dist(step).mean
+        last = windows[:, 2].clone()
+        last["observation"] = state
+        expected = float(reference_nll(model, last).mean())
     assert OpenLoopNLL(horizon=2)(model, windows) == pytest.approx(expected, rel=1e-5)
 
 

@@ -80,6 +80,19 @@ def coefficient_index(loss_module: LossModule, names: list[str]) -> dict[str, in
     return index
 
 
+def check_policy_ranges(loss_module: LossModule, policy) -> None:
+    """Raises :class:`ValueError` if a policy range leaves its coefficient's bounds."""
+    bounds = loss_module.coefficient_bounds()
+    for name, low, high in zip(policy.names, policy.low.tolist(), policy.high.tolist()):
+        base = next(c for c in bounds if name == c or name.startswith(f"{c}{GROUP_SEPARATOR}"))
+        spec = bounds[base]
+        if low < spec.low or high > spec.high:
+            raise ValueError(
+                f"policy range of {name!r} is [{low:g}, {high:g}], but "
+                f"{type(loss_module).__name__}.{base} must be {spec.describe()}"
+            )
+
+
 class _TwinsBase(ABC):
     """Shared bookkeeping: canonical ``[2, *shape]`` views of the twins' parameters."""
 

@@ -13,7 +13,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, _non_negative_float
 from torchrl_bv.meta._optim import check_optimizer_class, copy_learner_state_, make_optimizer
-from torchrl_bv.meta._twins import coefficient_index, make_twins
+from torchrl_bv.meta._twins import check_policy_ranges, coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.optim import TAdam
@@ -147,6 +147,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         if not isinstance(policy, BetaMetaPolicy):
             raise ValueError(f"policy must be a BetaMetaPolicy, got {type(policy).__name__}")
         coefficient_index(loss_module, list(policy.names))  # validates the names
+        check_policy_ranges(loss_module, policy)
         if (
             isinstance(warmup_epochs, bool)
             or not isinstance(warmup_epochs, int)

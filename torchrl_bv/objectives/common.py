@@ -93,10 +93,11 @@ class Coefficient:
             raise ValueError(f"{name} must be a float or a scalar tensor, got {value!r}.")
         above_low = number > self.low if self.low_open else number >= self.low
         if not (math.isfinite(number) and above_low and number <= self.high):
-            raise ValueError(f"{name} must be {self._describe()}{self.hint}, got {number!r}.")
+            raise ValueError(f"{name} must be {self.describe()}{self.hint}, got {number!r}.")
         return number
 
-    def _describe(self) -> str:
+    def describe(self) -> str:
+        """The accepted values in words, e.g. ``"in [0, 1]"``."""
         low = f"{self.low:g}"
         if math.isinf(self.high):
             return f"finite and {'>' if self.low_open else '>='} {low}"
@@ -190,7 +191,7 @@ class NLLLossBase:
         *,
         utopia: float | None = None,
         reduction: str | None = None,
-        coefficients: Mapping[str, float | torch.Tensor] | None = None,
+        values: Mapping[str, float | torch.Tensor] | None = None,
         bounds: Mapping[str, Coefficient] | None = None,
     ) -> None:
         check_world_model(world_model)
@@ -204,8 +205,7 @@ class NLLLossBase:
         if reduction not in REDUCTIONS:
             raise ValueError(f"reduction must be None or one of {REDUCTIONS}, got {reduction!r}.")
         self._bounds = {**self.coefficients, **(bounds or {})}
-        values = {name: spec.default for name, spec in self._bounds.items()}
-        values.update(coefficients or {})
+        values = {**{name: spec.default for name, spec in self._bounds.items()}, **(values or {})}
         values = {name: self._bounds[name].check(name, v) for name, v in values.items()}
         super().__init__()
         self.world_model = world_model
@@ -318,6 +318,10 @@ class NLLLossBase:
             coefficients (dict): the coefficients the loss was computed with.
         """
         return {}
+
+    def coefficient_bounds(self) -> dict[str, Coefficient]:
+        """The bounds of every declared coefficient, as this instance checks them."""
+        return dict(self._bounds)
 
     def coefficient_values(self) -> dict[str, torch.Tensor]:
         """The current value of every declared coefficient (the buffers)."""

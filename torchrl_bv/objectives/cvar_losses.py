@@ -81,7 +81,7 @@ class CVaRNLLLoss(_CVaRMetrics, NLLLossBase, LossModule):
         utopia: float | None = None,
         reduction: str | None = None,
     ) -> None:
-        super().__init__(world_model, utopia=utopia, reduction=reduction, coefficients={"q": q})
+        super().__init__(world_model, utopia=utopia, reduction=reduction, values={"q": q})
 
     def _scalarize(self, loss, mask, q):
         return F.column_cvar(loss, mask, q=q)
@@ -130,7 +130,7 @@ class CVaRIDMOLoss(_CVaRMetrics, NLLLossBase, LossModule):
             world_model,
             utopia=utopia,
             reduction=reduction,
-            coefficients={"alpha": alpha, "q": q},
+            values={"alpha": alpha, "q": q},
             bounds=_alpha_bounds(allow_alpha_above_one),
         )
         self.allow_alpha_above_one = allow_alpha_above_one
@@ -184,7 +184,7 @@ class CVaRSPMOLoss(_CVaRMetrics, NLLLossBase, LossModule):
             world_model,
             utopia=utopia,
             reduction=reduction,
-            coefficients={"alpha": alpha, "beta": beta, "q": q},
+            values={"alpha": alpha, "beta": beta, "q": q},
             bounds=_alpha_bounds(allow_alpha_above_one),
         )
         self.allow_alpha_above_one = allow_alpha_above_one

@@ -158,7 +158,7 @@ class IDMOLoss(NLLLossBase, LossModule):
             world_model,
             utopia=utopia,
             reduction=reduction,
-            coefficients={"alpha": alpha},
+            values={"alpha": alpha},
             bounds=_alpha_bounds(allow_alpha_above_one),
         )
         self.allow_alpha_above_one = allow_alpha_above_one
@@ -221,7 +221,7 @@ class SPMOLoss(NLLLossBase, LossModule):
             world_model,
             utopia=utopia,
             reduction=reduction,
-            coefficients={"alpha": alpha, "beta": beta},
+            values={"alpha": alpha, "beta": beta},
             bounds=_alpha_bounds(allow_alpha_above_one),
         )
         self.allow_alpha_above_one = allow_alpha_above_one
