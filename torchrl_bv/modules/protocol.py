@@ -80,7 +80,14 @@ class ProbabilisticWorldModel(Protocol):
 
 
 def check_world_model(world_model: object) -> None:
-    """Raises :class:`ValueError` in one line if ``world_model`` breaks the contract."""
+    """Raises :class:`ValueError` in one line if ``world_model`` breaks the contract.
+
+    Examples:
+        >>> check_world_model(nn.Linear(2, 2))  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: world_model must be an nn.Module implementing ... (missing: agent_log_prob, ...
+    """
     missing = [
         name
         for name in ("agent_log_prob", "agent_mask", "submodels", "num_columns", "in_keys")
@@ -151,6 +158,8 @@ class DistributionWorldModel(TensorDictModuleBase):
 
     @dataclass
     class _AcceptedKeys:
+        """The keys read: the module's inputs, the target and the optional mask."""
+
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         next_observation: NestedKey = ("next", "observation")

@@ -152,7 +152,27 @@ class NLLLossBase:
     number of valid samples, so the sum of ``l_i`` for the Mean loss) or ``"none"`` (the
     per-sample ``l_i`` summed over model columns, shaped like the input's batch, zero
     where masked); the loss can be called with keyword tensors
-    (``loss(observation=..., action=..., next_observation=...)``).
+    (``loss(observation=..., action=..., next_observation=...)``, which returns the
+    values of ``out_keys``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import MeanNLLLoss
+        >>> model = GaussianWorldModel(3, 1, hidden_sizes=(8,))
+        >>> td = TensorDict(observation=torch.randn(2, 5, 3), action=torch.randn(2, 5, 1),
+        ...                 next={"observation": torch.randn(2, 5, 3)}, batch_size=[2, 5])
+        >>> td["collector", "mask"] = torch.tensor([[True] * 5, [True] * 3 + [False] * 2])
+        >>> MeanNLLLoss(model, reduction="none")(td)["loss_nll"].shape  # like the batch
+        torch.Size([2, 5])
+        >>> loss = MeanNLLLoss(model)
+        >>> torch.allclose(loss(td)["loss_nll"], loss(td[td["collector", "mask"]])["loss_nll"])
+        True
+        >>> value, *metrics = loss(observation=td["observation"][0], action=td["action"][0],
+        ...                        next_observation=td["next", "observation"][0])
+        >>> value.shape
+        torch.Size([])
     """
 
     @dataclass
