@@ -407,3 +407,16 @@ def test_meta_objectives_and_trainer_statistics_honour_the_collector_mask():
     mean, worst = column_stats(nll, make_loss("mean", model).valid_mask(padded))
     torch.testing.assert_close(mean, nll[:7].mean(0))
     torch.testing.assert_close(worst, nll[:7].amax(0))
+
+
+def test_fit_normalizer_ignores_collector_padding():
+    td = transitions(2, 6)
+    mask = torch.ones(2, 6, dtype=torch.bool)
+    mask[1, 3:] = False
+    padded = td.clone()
+    padded["collector", "mask"] = mask
+    padded["next", "observation"][~mask] = torch.nan
+    fitted = make_model().fit_normalizer(padded)
+    reference = make_model().fit_normalizer(td[mask])
+    for a, b in zip(fitted.buffers(), reference.buffers()):
+        torch.testing.assert_close(a, b)

@@ -13,6 +13,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torch.distributions import Independent, Normal
 from torch.nn import functional as F
+from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
 from torchrl_bv.modules.agent_mlp import AgentMLP
 from torchrl_bv.modules.normalizer import Normalizer
@@ -427,11 +428,18 @@ class GaussianWorldModel(TensorDictModuleBase):
     def fit_normalizer(self, tensordict: TensorDictBase) -> GaussianWorldModel:
         """Fits the input and target normalisers on training data, returns ``self``.
 
-        Samples whose ``mask`` entry is ``False`` are ignored (they may hold anything).
+        Samples whose ``mask`` entry is ``False`` are ignored (they may hold anything), and
+        so are the padding steps TorchRL marks in its per-sample masks
+        (``("collector", "mask")``, ``"shifted_valid"``).
 
         Raises:
             ValueError: if a valid entry holds NaN/inf, or a discrete action is out of range.
         """
+        for key in AUTO_LOSS_MASK_KEYS:
+            sample = tensordict.get(key, None)
+            if sample is not None:
+                valid = sample.to(torch.bool).reshape(tensordict.batch_size)
+                tensordict = tensordict.exclude(key)[valid]
         keys = self._tensor_keys
         observation, action, next_observation, mask = self._masked_inputs(tensordict)
         self._check_observation(observation)
