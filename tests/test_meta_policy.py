@@ -17,9 +17,10 @@ from torchrl_bv.optim import TAdam
         ({"a": (-2.0, 3.0)}, 2.5),
     ],
 )
-def test_initial_mean_is_exact_and_concentrations_bounded(ranges, init_mean):
+@pytest.mark.parametrize("parametrization", ["mean_concentration", "concentrations"])
+def test_initial_mean_is_exact_and_concentrations_bounded(ranges, init_mean, parametrization):
     torch.manual_seed(0)
-    policy = BetaMetaPolicy(ranges, init_mean=init_mean)
+    policy = BetaMetaPolicy(ranges, init_mean=init_mean, parametrization=parametrization)
     ranges = ranges or {"alpha": (0.0, 1.0)}
     if init_mean is None:
         expected = [(lo + hi) / 2 for lo, hi in ranges.values()]
@@ -32,7 +33,11 @@ def test_initial_mean_is_exact_and_concentrations_bounded(ranges, init_mean):
         for p in policy.parameters():
             p.add_(torch.randn_like(p) * 5)
     a, b = policy.concentrations()
-    assert bool((a >= 1.0).all() and (b >= 1.0).all())
+    if parametrization == "concentrations":
+        assert bool((a >= 1.0).all() and (b >= 1.0).all())
+    else:  # a + b above the floor, both positive and finite: a valid Beta for any weights
+        assert bool((a + b >= 2.0 - 1e-4).all() and (a > 0).all() and (b > 0).all())
+        assert bool(torch.isfinite(a).all() and torch.isfinite(b).all())
 
 
 def test_log_prob_and_entropy_equal_a_scaled_beta():
@@ -66,9 +71,12 @@ def test_samples_are_reproducible_in_range_and_follow_the_distribution():
     assert not draws.requires_grad
 
 
-def test_reinforce_step_moves_the_mean_towards_a_better_sample():
-    policy = BetaMetaPolicy()
-    opt = torch.optim.SGD(policy.parameters(), lr=0.05)
+@pytest.mark.parametrize(
+    ("parametrization", "lr"), [("mean_concentration", 1e-5), ("concentrations", 0.05)]
+)
+def test_reinforce_step_moves_the_mean_towards_a_better_sample(parametrization, lr):
+    policy = BetaMetaPolicy(parametrization=parametrization)
+    opt = torch.optim.SGD(policy.parameters(), lr=lr)
     for sample, delta in ((0.8, -1.0), (0.8, 1.0)):  # better / worse than the base twin
         policy_state = {k: v.clone() for k, v in policy.state_dict().items()}
         before = float(policy.mean().detach())
@@ -93,12 +101,46 @@ def test_default_optimizer_is_tadam_with_reference_lr():
         ({"ranges": {"alpha": (0.0, math.inf)}}, "finite"),
         ({"init_mean": 1.0}, "strictly inside"),
         ({"init_mean": {"gamma": 0.5}}, "not in ranges"),
-        ({"init_mean": 0.1, "init_concentration": 5.0}, "init_concentration >"),
+        (
+            {"init_mean": 0.1, "init_concentration": 5.0, "parametrization": "concentrations"},
+            "init_concentration >",
+        ),
         ({"init_concentration": 1.5}, "init_concentration"),
+        ({"init_concentration": 2.0}, "min_total_concentration = 2.0"),
         ({"min_concentration": -1.0}, "min_concentration"),
+        ({"min_total_concentration": math.nan}, "min_total_concentration"),
+        ({"parametrization": "logit"}, "parametrization must be one of"),
+        ({"input_scale": 0.0}, "input_scale"),
         ({"hidden_size": 0}, "hidden_size"),
     ],
 )
 def test_invalid_arguments(kwargs, field):
     with pytest.raises(ValueError, match=field):
         BetaMetaPolicy(**kwargs)
+
+
+def _reach(target: float, *, parametrization: str = "mean_concentration", steps: int) -> list:
+    """ᾱ per step under t-Adam at the paper's meta lr on a noise-free |alpha - target|."""
+    torch.manual_seed(0)
+    policy = BetaMetaPolicy(parametrization=parametrization)
+    opt = policy.make_optimizer(lr=1e-4)
+    gen = torch.Generator().manual_seed(0)
+    means = []
+    for _ in range(steps):
+        base = float(policy.mean())
+        alpha = policy.sample(generator=gen)
+        delta = abs(float(alpha) - target) - abs(base - target)
+        opt.zero_grad()
+        (delta * policy.log_prob(alpha)).backward()
+        opt.step()
+        means.append(float(policy.mean()))
+    return means
+
+
+@pytest.mark.parametrize("target", [0.05, 0.95])
+def test_default_parametrization_reaches_either_end_at_the_paper_meta_lr(target):
+    means = _reach(target, steps=150)
+    assert abs(means[-1] - target) < 0.05, means[-10:]
+    # the form of 0.1 does not get far in the same budget: the reason for the new default
+    old = _reach(target, parametrization="concentrations", steps=150)
+    assert abs(old[-1] - 0.5) < 0.1, old[-10:]

@@ -12,7 +12,7 @@ from torch.nn import functional as F
 
 from torchrl_bv.optim import TAdam
 
-__all__ = ["BetaMetaPolicy"]
+__all__ = ["PARAMETRIZATIONS", "BetaMetaPolicy"]
 
 # Samples are kept this far inside (0, 1) so that log_prob stays finite.
 _UNIT_EPS = 1e-6
@@ -22,21 +22,44 @@ def _inverse_softplus(x: torch.Tensor) -> torch.Tensor:
     return x + torch.log(-torch.expm1(-x))
 
 
+PARAMETRIZATIONS = ("mean_concentration", "concentrations")
+
+
 class BetaMetaPolicy(nn.Module):
     r"""Independent Beta distributions over bounded hyperparameters, from a stateless network.
 
     For every hyperparameter ``i`` with range ``[low_i, high_i]`` the policy is
-    ``value_i = low_i + (high_i - low_i) * u_i`` with ``u_i ~ Beta(a_i, b_i)``. The
-    concentrations come from a network with one hidden layer (``hidden_size`` ReLU units)
-    whose input is a *learned constant* vector (the meta-policy has no state), and are
-    kept ``>= min_concentration`` (``a = min_concentration + softplus(raw)``); the default
-    ``1`` keeps every Beta unimodal. At construction the output bias is set so that the
-    policy mean equals ``init_mean`` exactly, with total concentration
-    ``init_concentration`` (``a + b``), whatever the random hidden weights.
+    ``value_i = low_i + (high_i - low_i) * u_i`` with ``u_i ~ Beta(a_i, b_i)``. The Beta
+    parameters come from a network with one hidden layer (``hidden_size`` ReLU units) whose
+    input is a *learned constant* vector (the meta-policy has no state). :meth:`log_prob`
+    sums the independent log-densities (in the hyperparameters' own ranges), so a REINFORCE
+    update of several hyperparameters is still one scalar objective.
 
-    :meth:`log_prob` sums the independent log-densities (in the hyperparameters' own
-    ranges), so a REINFORCE update of several hyperparameters is still one scalar
-    objective.
+    **Parametrisation.** The policy is trained by an Adam-type optimiser (t-Adam in the
+    reference) with one REINFORCE step per meta round. Such an optimiser moves every
+    parameter by about ``lr`` per step whatever the size of the gradient, so how far the
+    policy's mean can travel in a budget of steps is set by the parametrisation, not by the
+    meta-objective's scale. Two are offered:
+
+    * ``"mean_concentration"`` (default): the network outputs the logit of the mean ``m``
+      and the log of the total concentration above a floor,
+      ``a = m s, b = (1 - m) s, s = min_total_concentration + softplus(rho)``. The mean is
+      ``sigmoid`` of one output, so any mean in ``(0, 1)`` is a finite, short move away,
+      and the concentration (how widely alpha is explored) is learned separately. Near a
+      bound the Beta becomes J-shaped instead of needing huge concentrations. The constant
+      input starts at ``input_scale`` (100): the hidden activations, and so the step of the
+      mean's logit per optimiser step, scale with it. At the paper's meta lr 1e-4 with
+      t-Adam, whose Student-t weight damps the first steps, this lets the mean reach 0.1 or
+      0.9 from 0.5 in about 40-100 single-sample steps of a noisy synthetic objective
+      (``benchmarks/bench_meta_reach.py``), where the old form moved it by about 0.03 in 200.
+    * ``"concentrations"`` (the form of torchrl_bv 0.1, kept for comparison):
+      ``a = min_concentration + softplus(raw_a)`` and the same for ``b``, input 1. A mean of
+      0.95 then needs ``a >= 19 b``, i.e. the raw output must travel ~18 units, which an
+      Adam-type step of 1e-4 per parameter does not cover in 200 steps.
+
+    At construction the output bias is set so that the policy mean equals ``init_mean``
+    exactly, with total concentration ``init_concentration`` (``a + b``), whatever the
+    random hidden weights.
 
     Args:
         ranges: hyperparameter name -> ``(low, high)`` with ``low < high``, both finite.
@@ -45,14 +68,19 @@ class BetaMetaPolicy(nn.Module):
     Keyword Args:
         init_mean: initial mean, in the hyperparameter's range; one float for all or a
             mapping name -> float. Defaults to the middle of each range.
-        init_concentration: initial ``a + b`` of each Beta; must leave both
-            ``a, b > min_concentration``. Defaults to ``None``: ``4 * min_concentration``
-            (``Beta(2, 2)`` for a centred mean), raised to ``2 * min_concentration / u``
-            for a mean at unit position ``u`` closer than ``1/2`` to a bound (so the
-            smaller concentration starts at ``2 * min_concentration``).
-        min_concentration: lower bound of each concentration (``>= 0``). Defaults to ``1.0``.
+        init_concentration: initial ``a + b`` of each Beta. Defaults to ``None``: ``4``
+            (``Beta(2, 2)`` for a centred mean); for ``"concentrations"``
+            ``4 * min_concentration``, raised to ``2 * min_concentration / u`` for a mean at
+            unit position ``u`` closer than ``1/2`` to a bound.
+        parametrization: ``"mean_concentration"`` (default) or ``"concentrations"``.
+        min_total_concentration: floor of ``a + b`` (``"mean_concentration"``; ``>= 0``).
+            The default ``2`` keeps a centred Beta unimodal and the score function bounded.
+        min_concentration: lower bound of each of ``a`` and ``b`` (``"concentrations"``;
+            ``>= 0``). Defaults to ``1.0``.
         hidden_size: width of the hidden layer. Defaults to ``100``.
         input_size: size of the learned constant input. Defaults to ``1``.
+        input_scale: initial value of every entry of the constant input. Defaults to
+            ``None``: ``100`` for ``"mean_concentration"``, ``1`` for ``"concentrations"``.
 
     Examples:
         >>> import torch
@@ -60,6 +88,8 @@ class BetaMetaPolicy(nn.Module):
         >>> policy = BetaMetaPolicy({"alpha": (0.0, 1.0)}, init_mean=0.3)
         >>> policy.mean()
         tensor([0.3000], grad_fn=<AddBackward0>)
+        >>> [round(float(c), 4) for c in policy.concentrations()]  # a + b = 4
+        [1.2, 2.8]
         >>> alpha = policy.sample(generator=torch.Generator().manual_seed(0))
         >>> bool(0.0 < alpha.item() < 1.0)
         True
@@ -80,14 +110,21 @@ class BetaMetaPolicy(nn.Module):
         *,
         init_mean: float | Mapping[str, float] | None = None,
         init_concentration: float | None = None,
+        parametrization: str = "mean_concentration",
+        min_total_concentration: float = 2.0,
         min_concentration: float = 1.0,
         hidden_size: int = 100,
         input_size: int = 1,
+        input_scale: float | None = None,
     ) -> None:
         ranges = {"alpha": (0.0, 1.0)} if ranges is None else ranges
         if not isinstance(ranges, Mapping) or not ranges:
             raise ValueError(
                 f"ranges must be a non-empty mapping name -> (low, high), got {ranges!r}"
+            )
+        if parametrization not in PARAMETRIZATIONS:
+            raise ValueError(
+                f"parametrization must be one of {PARAMETRIZATIONS}, got {parametrization!r}"
             )
         lows, highs = [], []
         for name, bounds in ranges.items():
@@ -101,16 +138,32 @@ class BetaMetaPolicy(nn.Module):
         for field, value in (("hidden_size", hidden_size), ("input_size", input_size)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{field} must be a positive int, got {value!r}")
-        if not (math.isfinite(min_concentration) and min_concentration >= 0.0):
-            raise ValueError(
-                f"min_concentration must be finite and >= 0, got {min_concentration!r}"
-            )
-        if init_concentration is not None and not (
-            math.isfinite(init_concentration) and init_concentration > 2 * min_concentration
+        for field, value in (
+            ("min_concentration", min_concentration),
+            ("min_total_concentration", min_total_concentration),
         ):
+            if isinstance(value, bool) or not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{field} must be finite and >= 0, got {value!r}")
+        if input_scale is None:
+            input_scale = 100.0 if parametrization == "mean_concentration" else 1.0
+        if isinstance(input_scale, bool) or not (math.isfinite(input_scale) and input_scale > 0.0):
+            raise ValueError(f"input_scale must be finite and > 0, got {input_scale!r}")
+        floor = (
+            min_total_concentration
+            if parametrization == "mean_concentration"
+            else 2 * min_concentration
+        )
+        if init_concentration is not None and not (
+            math.isfinite(init_concentration) and init_concentration > floor
+        ):
+            name = (
+                "min_total_concentration"
+                if parametrization == "mean_concentration"
+                else "2 * min_concentration"
+            )
             raise ValueError(
-                f"init_concentration must be None or finite and > 2 * min_concentration "
-                f"= {2 * min_concentration}, got {init_concentration!r}"
+                f"init_concentration must be None or finite and > {name} = {floor}, "
+                f"got {init_concentration!r}"
             )
         names = list(ranges)
         if init_mean is None:
@@ -131,34 +184,44 @@ class BetaMetaPolicy(nn.Module):
                     f"init_mean for {name!r} must lie strictly inside ({low}, {high}), got {mean!r}"
                 )
             unit = (mean - low) / (high - low)
-            side = min(unit, 1 - unit)
             total = init_concentration
-            if total is None:
-                total = max(4.0 * min_concentration, 2.0 * min_concentration / side, 1e-3)
-            elif side * total <= min_concentration:
-                raise ValueError(
-                    f"init_mean for {name!r} ({mean!r}) needs init_concentration > "
-                    f"{min_concentration / side:.4g} so that both "
-                    f"concentrations exceed min_concentration={min_concentration}"
-                )
+            if parametrization == "mean_concentration":
+                total = max(4.0, floor + 1.0) if total is None else total
+            else:
+                side = min(unit, 1 - unit)
+                if total is None:
+                    total = max(4.0 * min_concentration, 2.0 * min_concentration / side, 1e-3)
+                elif side * total <= min_concentration:
+                    raise ValueError(
+                        f"init_mean for {name!r} ({mean!r}) needs init_concentration > "
+                        f"{min_concentration / side:.4g} so that both "
+                        f"concentrations exceed min_concentration={min_concentration}"
+                    )
             unit_means.append(unit)
             totals.append(total)
         super().__init__()
         self.names = names
+        self.parametrization = parametrization
         self.min_concentration = float(min_concentration)
+        self.min_total_concentration = float(min_total_concentration)
         self.register_buffer("low", torch.tensor(lows))
         self.register_buffer("high", torch.tensor(highs))
-        self.constant_input = nn.Parameter(torch.ones(input_size))
+        self.constant_input = nn.Parameter(torch.full((input_size,), float(input_scale)))
         self.net = nn.Sequential(
             nn.Linear(input_size, hidden_size), nn.ReLU(), nn.Linear(hidden_size, 2 * len(names))
         )
         with torch.no_grad():
-            unit = torch.tensor(unit_means)
-            target = (torch.stack([unit, 1 - unit], -1) * torch.tensor(totals)[:, None]).reshape(-1)
-            raw_target = _inverse_softplus(target - self.min_concentration)
+            unit = torch.tensor(unit_means, dtype=torch.float64)
+            total = torch.tensor(totals, dtype=torch.float64)
+            if parametrization == "mean_concentration":
+                logit = torch.log(unit) - torch.log1p(-unit)
+                raw_target = torch.stack([logit, _inverse_softplus(total - floor)], -1)
+            else:
+                target = torch.stack([unit, 1 - unit], -1) * total[:, None]
+                raw_target = _inverse_softplus(target - self.min_concentration)
             head = self.net[-1]
             hidden = self.net[:-1](self.constant_input)
-            head.bias.copy_(raw_target - head.weight @ hidden)
+            head.bias.copy_(raw_target.reshape(-1).float() - head.weight @ hidden)
 
     @property
     def num_hyperparameters(self) -> int:
@@ -168,6 +231,10 @@ class BetaMetaPolicy(nn.Module):
     def concentrations(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Concentrations ``(a, b)`` of the Betas, each of shape ``[n]``."""
         raw = self.net(self.constant_input).view(-1, 2)
+        if self.parametrization == "mean_concentration":
+            mean = torch.sigmoid(raw[:, 0]).clamp(_UNIT_EPS, 1 - _UNIT_EPS)
+            total = self.min_total_concentration + F.softplus(raw[:, 1])
+            return mean * total, (1 - mean) * total
         conc = self.min_concentration + F.softplus(raw)
         return conc[:, 0], conc[:, 1]
 
@@ -198,15 +265,18 @@ class BetaMetaPolicy(nn.Module):
         unit = torch._sample_dirichlet(torch.stack([a, b], -1), generator=generator)[:, 0]
         return self._from_unit(unit.clamp(_UNIT_EPS, 1 - _UNIT_EPS))
 
-    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
-        """Joint log-density of ``value`` (shape ``[n]``), in the hyperparameters' ranges.
+    def log_probs(self, value: torch.Tensor) -> torch.Tensor:
+        """Log-density of every hyperparameter of ``value`` (shape ``[n]``), in its range.
 
         The density of ``low + (high - low) u`` is ``Beta(u) / (high - low)``.
         """
         value = torch.as_tensor(value, dtype=self.low.dtype, device=self.low.device)
         unit = self._to_unit(value.detach())
-        log_density = self.distribution().log_prob(unit) - torch.log(self.high - self.low)
-        return log_density.sum(-1)
+        return self.distribution().log_prob(unit) - torch.log(self.high - self.low)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        """Joint log-density of ``value`` (shape ``[n]``): the sum of :meth:`log_probs`."""
+        return self.log_probs(value).sum(-1)
 
     def entropy(self) -> torch.Tensor:
         """Joint differential entropy in the hyperparameters' ranges (a scalar)."""
