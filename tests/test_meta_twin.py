@@ -14,6 +14,7 @@ from torchrl_bv.meta import (
     TwinMetaOptimizer,
     WeightedMeanWorst,
 )
+from torchrl_bv.meta._twins import learner_layout
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss, MeanNLLLoss, SPMOLoss
 from torchrl_bv.optim import TAdam
@@ -105,6 +106,45 @@ CASES = {
 }
 
 
+class PerAgentRefTAdam:
+    """tmomentum's t-Adam on every agent's slice of agent-batched parameters, separately.
+
+    The oracle for "each agent is its own model": an agent-batched parameter ``[A, ...]``
+    is stepped as ``A`` independent tensors (shadow copies), exactly as ``A`` separate
+    single-agent models with their own t-Adam would be.
+    """
+
+    def __init__(self, model, lr):
+        layout = learner_layout(model)
+        self.model, self.pairs = model, []
+        for name, p in model.named_parameters():
+            agents = layout[name][1]
+            for a in [None] if agents is None else range(agents):
+                shadow = torch.nn.Parameter((p if a is None else p[a]).detach().clone())
+                self.pairs.append((p, a, shadow))
+        self.opt = RefTAdam([shadow for _, _, shadow in self.pairs], lr=lr)
+
+    def zero_grad(self):
+        self.model.zero_grad(set_to_none=True)
+
+    def step(self):
+        for p, a, shadow in self.pairs:
+            shadow.grad = (p.grad if a is None else p.grad[a]).clone()
+        self.opt.step()
+        with torch.no_grad():
+            for p, a, shadow in self.pairs:
+                (p if a is None else p[a]).copy_(shadow)
+
+    def state_dict(self):
+        return self.opt.state_dict()
+
+    def load_state_dict(self, state):
+        self.opt.load_state_dict(state)
+        with torch.no_grad():  # the shadows follow the model they mirror
+            for p, a, shadow in self.pairs:
+                shadow.copy_(p if a is None else p[a])
+
+
 def _sequential_epoch(model, loss, alpha_beta, optimizer, batches):
     for batch in batches:
         nll = -model.agent_log_prob(batch)
@@ -137,8 +177,9 @@ def test_vectorised_twins_equal_sequential_training(case, vectorize):
     )
     expected = "VmapTwins" if vectorize == "vmap" else "BatchedTwins"
     assert twins.vectorize == expected
-    # Reference: two separate models, tmomentum's t-Adam, the same batches in the same order.
-    refs = [RefTAdam(m.parameters(), lr=3e-3) for m in reference]
+    # Reference: two separate models, tmomentum's t-Adam per agent, the same batches in the
+    # same order.
+    refs = [PerAgentRefTAdam(m, lr=3e-3) for m in reference]
     ref_losses = [loss_cls(m) for m in reference]
     for _ in range(2):
         state = twins.generator.get_state()
@@ -213,7 +254,7 @@ def test_warmup_keeps_policy_still_and_entropy_bonus_widens_it():
         IDMOLoss(_single_model(train)),
         constant,
         policy=BetaMetaPolicy(init_concentration=20.0),
-        meta_lr=0.3,
+        meta_lr=1e-2,
         entropy_coef=1.0,
         warmup_epochs=2,
         batch_size=64,
@@ -243,7 +284,7 @@ def test_non_finite_twin_loses_and_both_non_finite_raise():
     assert stats["nonfinite_base"] == 1.0 and stats["winner_sample"] == 1.0
     for key, value in twins.policy.state_dict().items():
         torch.testing.assert_close(value, policy_before[key])
-    with pytest.raises(MetaOptimizationError, match="epoch 2: both twins are non-finite"):
+    with pytest.raises(MetaOptimizationError, match="epoch 2: every twin is non-finite"):
         twins.train_epoch(train, val)
 
 

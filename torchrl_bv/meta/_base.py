@@ -28,13 +28,16 @@ class EpochLogKeys:
 
     Attributes:
         epoch: index of the finished epoch (0-based).
-        meta_base: meta-objective of the base twin (trained with the policy mean).
-        meta_sample: meta-objective of the sample twin (trained with a drawn value).
+        meta_base: meta-objective of the base twin (trained with the policy mean), in the
+            epoch's last round (averaged over agents with ``per_agent``).
+        meta_sample: the same for the first sample twin (trained with a drawn value).
         meta_delta: ``meta_sample - meta_base`` (the REINFORCE advantage; NaN if skipped).
-        winner_sample: ``1.0`` when the sample twin won (its parameters were kept).
-        policy_updated: ``1.0`` when the meta-policy took a step this epoch.
+        winner_sample: share of the epoch's decisions (rounds, and agents with
+            ``per_agent``) won by a sample twin (``1.0``: its parameters were kept).
+        policy_updated: share of the epoch's meta rounds in which the policy took a step.
         nonfinite_base: ``1.0`` when the base twin's loss or meta-objective was NaN/inf.
-        nonfinite_sample: same for the sample twin.
+        nonfinite_sample: same for a sample twin.
+        meta_rounds: meta rounds in the epoch (1 unless ``meta_every`` is set).
         train_nll_mean: mean over the epoch's batches of the kept model's batch-mean NLL.
         train_nll_worst: mean over the epoch's batches of the kept model's batch-worst NLL.
         val_meta: meta-objective of the kept model on the validation data.
@@ -50,6 +53,7 @@ class EpochLogKeys:
     policy_updated: str = "policy_updated"
     nonfinite_base: str = "nonfinite_base"
     nonfinite_sample: str = "nonfinite_sample"
+    meta_rounds: str = "meta_rounds"
     train_nll_mean: str = "train_nll_mean"
     train_nll_worst: str = "train_nll_worst"
     val_meta: str = "val_meta"

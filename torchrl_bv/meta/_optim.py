@@ -34,6 +34,7 @@ __all__ = [
     "ELEMENTWISE",
     "check_optimizer_class",
     "copy_learner_state_",
+    "learner_groups",
     "make_optimizer",
     "public_name",
 ]
@@ -88,24 +89,52 @@ def check_optimizer_class(optimizer_class: Any, *, stacked: bool) -> type[Optimi
     return optimizer_class
 
 
+def learner_groups(world_model: torch.nn.Module) -> list[dict[str, Any]]:
+    """The model's parameters as groups with ``learner_dims``: 1 for agent-batched ones.
+
+    An agent-batched parameter ``[A, ...]`` holds ``A`` agents' own weights; t-Adam must
+    treat each agent as its own learner (its Student-t weight reduces over one agent's
+    slice), as it would step ``A`` separate models.
+    """
+    from torchrl_bv.meta._twins import learner_layout
+
+    layout = learner_layout(world_model)
+    groups: dict[int, list[torch.Tensor]] = {}
+    for name, p in world_model.named_parameters():
+        groups.setdefault(0 if layout[name][1] is None else 1, []).append(p)
+    return [{"params": params, "learner_dims": dims} for dims, params in groups.items()]
+
+
 def make_optimizer(
     optimizer_class: type[Optimizer],
-    params: Iterable[torch.Tensor],
+    params: Iterable[torch.Tensor] | Iterable[dict[str, Any]],
     *,
     lr: float,
     kwargs: Mapping[str, Any],
     stacked: bool,
 ) -> Optimizer:
-    """``optimizer_class(params, lr=lr, **kwargs)``; t-Adam gets ``stacked_dims=1`` if ``stacked``.
+    """``optimizer_class(params, lr=lr, **kwargs)`` with the learners t-Adam must keep apart.
+
+    ``params`` are tensors or groups with a ``learner_dims`` entry (leading dimensions that
+    index independent learners: twins, agents); t-Adam gets it as ``stacked_dims``, the
+    element-wise torch optimisers need nothing. Plain tensors count as 1 learner dimension
+    if ``stacked`` (the twins), else 0.
 
     Raises:
         ValueError: ``optimizer_class`` refuses ``kwargs`` (the message names it).
     """
     options = dict(kwargs)
-    if stacked and optimizer_class is TAdam:
-        options["stacked_dims"] = 1
+    items = list(params)
+    tensors = [p for p in items if not isinstance(p, Mapping)]
+    groups = [dict(g) for g in items if isinstance(g, Mapping)]
+    if tensors:
+        groups.append({"params": tensors, "learner_dims": 1 if stacked else 0})
+    for group in groups:
+        dims = group.pop("learner_dims", 1 if stacked else 0)
+        if optimizer_class is TAdam:
+            group["stacked_dims"] = dims
     try:
-        return optimizer_class(params, lr=lr, **options)
+        return optimizer_class(groups, lr=lr, **options)
     except TypeError as err:
         raise ValueError(
             f"optimizer_kwargs: {public_name(optimizer_class)} refused {sorted(kwargs)} ({err})"

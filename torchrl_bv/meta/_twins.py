@@ -1,8 +1,11 @@
 """Two ways of training the twins as one stacked learner: torch.vmap, or a batched model.
 
-Both hold the twins' parameters with a leading dimension of 2 (index 0: base twin, 1:
-sample twin), train them with one ``TAdam(stacked_dims=1)`` and expose the same methods,
-so :class:`~torchrl_bv.meta.TwinMetaOptimizer` does not care which one runs.
+Both hold the twins' parameters with a leading dimension of ``T`` (index 0: the base twin,
+1..T-1: the sample twins; ``T = 2`` in the reference), train them with one stacked
+optimiser (t-Adam with one learner per twin *and agent*, see :meth:`_TwinsBase.param_groups`)
+and expose the same methods, so :class:`~torchrl_bv.meta.TwinMetaOptimizer` does not care
+which one runs. Twins can be copied whole or per model column (agent), optimiser state
+included, for per-agent winner decisions.
 
 * :class:`VmapTwins` works for any world model with ``agent_log_prob``/``agent_mask``
   (single agent, groups, several groups): the model is called through
@@ -31,25 +34,69 @@ from torchrl.objectives import LossModule
 from torchrl_bv.meta._base import column_stats
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 
-__all__ = ["BatchedTwins", "VmapTwins", "make_twins"]
+__all__ = ["BatchedTwins", "VmapTwins", "learner_layout", "make_twins", "per_agent_names"]
 
-TWINS = 2
+TWINS = 2  # the reference: one base and one sample twin
 GROUP_SEPARATOR = "_"
+
+
+def per_agent_names(world_model: nn.Module, prefix: str = "alpha") -> list[str]:
+    """One hyperparameter name per model column, in the model's column order.
+
+    ``alpha`` for a single agent, else ``alpha_<group>_<i>`` for agent ``i`` of a group.
+
+    Examples:
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> per_agent_names(GaussianWorldModel(2, 1, group="adversary", n_agents=2))
+        ['alpha_adversary_0', 'alpha_adversary_1']
+    """
+    names = []
+    for sub in world_model.submodels():
+        if sub.n_agents is None:
+            names.append(prefix if sub.group is None else f"{prefix}{GROUP_SEPARATOR}{sub.group}")
+        else:
+            names += [
+                f"{prefix}{GROUP_SEPARATOR}{sub.group}{GROUP_SEPARATOR}{i}"
+                for i in range(sub.n_agents)
+            ]
+    return names
+
+
+def learner_layout(world_model: nn.Module) -> dict[str, tuple[int, int | None]]:
+    """Parameter name -> ``(first column, n_agents)`` of the model it belongs to.
+
+    ``n_agents`` is ``None`` for a single-agent model (one column, no agent dimension),
+    else the parameter's leading dimension indexes the agents of its group.
+    """
+    owner = {}
+    column = 0
+    for sub in world_model.submodels():
+        for p in sub.parameters():
+            owner[id(p)] = (column, sub.n_agents)
+        column += sub.num_columns
+    return {name: owner[id(p)] for name, p in world_model.named_parameters()}
 
 
 def coefficient_index(world_model: nn.Module, names: list[str]) -> dict[str, int | torch.Tensor]:
     """Maps the loss keywords (``alpha``, ``beta``) to positions in the hyperparameter vector.
 
     ``"alpha"`` and ``"beta"`` map to their index; per-group names ``"alpha_<group>"`` (one
-    for every agent group of the model) build a per-*column* index tensor ``[M]``, so that
-    each group's columns are trained with their own ``alpha`` (the losses reduce columns
-    independently, so a ``[M]`` alpha is exactly "one alpha per group").
+    for every agent group of the model) or per-agent names (:func:`per_agent_names`) build
+    a per-*column* index tensor ``[M]``, so that each group's (agent's) columns are trained
+    with their own ``alpha`` (the losses reduce columns independently, so a ``[M]`` alpha
+    is exactly "one alpha per group", or per agent).
 
     Raises:
         ValueError: for an unknown name, a group the model does not have, or a per-group
             alpha that leaves a group out (or is mixed with a plain ``"alpha"``).
     """
     index: dict[str, int | torch.Tensor] = {}
+    agent_names = per_agent_names(world_model)
+    if len(agent_names) > 1 and [n for n in names if n != "beta"] == agent_names:
+        index["alpha"] = torch.tensor([names.index(n) for n in agent_names], dtype=torch.long)
+        if "beta" in names:
+            index["beta"] = names.index("beta")
+        return index
     groups = [(sub.group, sub.num_columns) for sub in world_model.submodels()]
     per_group = {}
     for i, name in enumerate(names):
@@ -59,8 +106,8 @@ def coefficient_index(world_model: nn.Module, names: list[str]) -> dict[str, int
             per_group[name.split(GROUP_SEPARATOR, 1)[1]] = i
         else:
             raise ValueError(
-                f"policy name {name!r} is not a loss hyperparameter; expected 'alpha', 'beta' "
-                f"or 'alpha{GROUP_SEPARATOR}<group>'"
+                f"policy name {name!r} is not a loss hyperparameter; expected 'alpha', 'beta', "
+                f"'alpha{GROUP_SEPARATOR}<group>' or one per agent ({agent_names})"
             )
     if per_group:
         known = [g for g, _ in groups]
@@ -76,19 +123,47 @@ def coefficient_index(world_model: nn.Module, names: list[str]) -> dict[str, int
 
 
 class _TwinsBase(ABC):
-    """Shared bookkeeping: canonical ``[2, *shape]`` views of the twins' parameters."""
+    """Shared bookkeeping: canonical ``[T, *shape]`` views of the twins' parameters."""
 
-    def __init__(self, world_model: nn.Module, loss_module: LossModule, names: list[str]) -> None:
+    def __init__(
+        self,
+        world_model: nn.Module,
+        loss_module: LossModule,
+        names: list[str],
+        num_twins: int = TWINS,
+    ) -> None:
+        if isinstance(num_twins, bool) or not isinstance(num_twins, int) or num_twins < 2:
+            raise ValueError(f"num_twins must be an int >= 2, got {num_twins!r}")
         self.world_model = world_model
         self.loss_module = loss_module
         self.names = list(names)
+        self.num_twins = num_twins
         self.index = coefficient_index(world_model, self.names)
         self.model_params = dict(world_model.named_parameters())
+        self.layout = learner_layout(world_model)
 
     @abstractmethod
     def parameters(self) -> list[nn.Parameter]:
-        """The leaf tensors the optimiser updates (leading dimension 2)."""
+        """The leaf tensors the optimiser updates (leading dimension ``T``)."""
         raise NotImplementedError
+
+    @abstractmethod
+    def _leaf_names(self) -> list[str]:
+        """Model parameter names in the order of :meth:`parameters`."""
+        raise NotImplementedError
+
+    def param_groups(self) -> list[dict]:
+        """:meth:`parameters` as optimiser groups with their number of learner dimensions.
+
+        ``learner_dims`` is 1 (the twin dimension) for single-agent parameters and 2 (twin
+        and agent) for agent-batched ones, so a t-Adam step treats every agent of every twin
+        as its own learner, exactly as separate per-agent models would be stepped.
+        """
+        groups: dict[int, list[nn.Parameter]] = {}
+        for name, leaf in zip(self._leaf_names(), self.parameters()):
+            dims = 1 if self.layout[name][1] is None else 2
+            groups.setdefault(dims, []).append(leaf)
+        return [{"params": params, "learner_dims": dims} for dims, params in groups.items()]
 
     def refresh_normalizers(self) -> None:  # noqa: B027 (optional hook, no-op by default)
         """Re-reads anything the twins copied from the model besides its parameters."""
@@ -112,10 +187,10 @@ class _TwinsBase(ABC):
         raise NotImplementedError
 
     def as_tensordict(self) -> TensorDict:
-        """The canonical views as one TensorDict of batch size ``[2]`` (shares storage)."""
+        """The canonical views as one TensorDict of batch size ``[T]`` (shares storage)."""
         return TensorDict(
             {tuple(n.split(".")): v.detach() for n, v in self.canonical().items()},
-            batch_size=[TWINS],
+            batch_size=[self.num_twins],
         )
 
     @torch.no_grad()
@@ -124,11 +199,48 @@ class _TwinsBase(ABC):
         for name, value in self.canonical().items():
             self.model_params[name].copy_(value[index])
 
+    def _slices(self, name: str, columns: list[int] | None) -> list[tuple]:
+        """Index tuples behind the twin index that hold ``columns`` of parameter ``name``."""
+        first, agents = self.layout[name]
+        if columns is None:
+            return [()]
+        if agents is None:
+            return [()] if first in columns else []
+        return [(c - first,) for c in columns if first <= c < first + agents]
+
     @torch.no_grad()
-    def copy(self, src: int, dst: int) -> None:
-        """Overwrites twin ``dst``'s parameters with twin ``src``'s."""
-        for p in self.parameters():
-            p[dst].copy_(p[src])
+    def copy(
+        self,
+        src: int,
+        dst: int,
+        columns: list[int] | None = None,
+        optimizer: torch.optim.Optimizer | None = None,
+    ) -> None:
+        """Overwrites twin ``dst``'s parameters (and optimiser state) with twin ``src``'s.
+
+        Args:
+            src: index of the twin that is kept.
+            dst: index of the twin that receives it.
+            columns: model columns (agents) to copy; ``None`` copies the whole twin.
+            optimizer: also copy this optimiser's per-learner state (every state tensor of
+                a leaf is laid out like the leaf: twin, then agent).
+        """
+        views = self.canonical()
+        leaves = dict(zip(self._leaf_names(), self.parameters()))
+        for name, view in views.items():
+            for rest in self._slices(name, columns):
+                view[(dst, *rest)].copy_(view[(src, *rest)])
+                if optimizer is None:
+                    continue
+                state = optimizer.state.get(leaves[name], {})
+                for value in state.values():
+                    if isinstance(value, torch.Tensor) and value.dim() > len(rest):
+                        if value.shape[0] != self.num_twins:
+                            raise ValueError(
+                                f"{type(optimizer).__name__} holds a state tensor of shape "
+                                f"{tuple(value.shape)} for {name!r}; cannot copy one twin's state"
+                            )
+                        value[(dst, *rest)].copy_(value[(src, *rest)])
 
     @torch.no_grad()
     def load_canonical(self, values: dict[str, torch.Tensor]) -> None:
@@ -140,11 +252,17 @@ class _TwinsBase(ABC):
 class VmapTwins(_TwinsBase):
     """The twins as stacked copies of the model's parameters, run under :func:`torch.vmap`."""
 
-    def __init__(self, world_model: nn.Module, loss_module: LossModule, names: list[str]) -> None:
-        super().__init__(world_model, loss_module, names)
+    def __init__(
+        self,
+        world_model: nn.Module,
+        loss_module: LossModule,
+        names: list[str],
+        num_twins: int = TWINS,
+    ) -> None:
+        super().__init__(world_model, loss_module, names, num_twins)
         with torch.no_grad():
             self._stacked = {
-                name: nn.Parameter(p.detach().unsqueeze(0).repeat(TWINS, *([1] * p.dim())))
+                name: nn.Parameter(p.detach().unsqueeze(0).repeat(num_twins, *([1] * p.dim())))
                 for name, p in self.model_params.items()
             }
         self._call = _Objective(world_model, loss_module, self.index)
@@ -153,6 +271,9 @@ class VmapTwins(_TwinsBase):
 
     def parameters(self) -> list[nn.Parameter]:
         return list(self._stacked.values())
+
+    def _leaf_names(self) -> list[str]:
+        return list(self._stacked)
 
     def canonical(self) -> dict[str, torch.Tensor]:
         return dict(self._stacked)
@@ -189,20 +310,26 @@ class _Objective(nn.Module):
 
 
 class BatchedTwins(_TwinsBase):
-    """The twins as twice the agents of agent-batched copies of the model's group models.
+    """The twins as ``T`` times the agents of agent-batched copies of the group models.
 
-    A single-agent model becomes one model with 2 agents; a group of ``A`` agents (also
+    A single-agent model becomes one model with ``T`` agents; a group of ``A`` agents (also
     each group of a :class:`~torchrl_bv.modules.MultiGroupWorldModel`) becomes one group of
-    ``2 A`` agents, twin ``t`` owning agents ``t A .. t A + A - 1``. The optimiser sees
-    ``[2, *model_shape]`` leaves (so that t-Adam reduces over a whole twin tensor, as for
-    the original model); for a group, the copy's ``[2 A, ...]`` weights are persistent
-    views of those leaves.
+    ``T A`` agents, twin ``t`` owning agents ``t A .. t A + A - 1``. The optimiser sees
+    ``[T, *model_shape]`` leaves (t-Adam then reduces over each twin's, and each agent's,
+    own slice, as for separate models); for a group, the copy's ``[T A, ...]`` weights are
+    persistent views of those leaves.
     """
 
-    def __init__(self, world_model: nn.Module, loss_module: LossModule, names: list[str]) -> None:
-        super().__init__(world_model, loss_module, names)
+    def __init__(
+        self,
+        world_model: nn.Module,
+        loss_module: LossModule,
+        names: list[str],
+        num_twins: int = TWINS,
+    ) -> None:
+        super().__init__(world_model, loss_module, names, num_twins)
         self._subs = world_model.submodels()
-        copies = [self._copy(sub) for sub in self._subs]
+        copies = [self._copy(sub, num_twins) for sub in self._subs]
         if isinstance(world_model, MultiGroupWorldModel):
             groups = world_model.groups.keys()
             self.twin: nn.Module = MultiGroupWorldModel(dict(zip(groups, copies)))
@@ -219,8 +346,8 @@ class BatchedTwins(_TwinsBase):
         with torch.no_grad():
             for name, p in self.model_params.items():
                 own = twin_params[name]
-                value = p.detach().unsqueeze(0).expand(TWINS, *p.shape)
-                if own.shape[0] == TWINS:  # one agent per twin: the copy's own parameter
+                value = p.detach().unsqueeze(0).expand(num_twins, *p.shape)
+                if self.layout[name][1] is None:  # single agent: the copy's own [T, ...] weights
                     self._leaves[name] = own
                     own.copy_(value.reshape(own.shape))
                 else:  # [2 A, ...] agents: a [2, A, ...] leaf, viewed by the copy
@@ -234,12 +361,12 @@ class BatchedTwins(_TwinsBase):
         self._columns = [sub.num_columns for sub in self._subs]
 
     @staticmethod
-    def _copy(model: GaussianWorldModel) -> GaussianWorldModel:
+    def _copy(model: GaussianWorldModel, num_twins: int) -> GaussianWorldModel:
         agents = 1 if model.n_agents is None else model.n_agents
         twin = GaussianWorldModel(
             model.observation_dim,
             model.action_dim,
-            n_agents=TWINS * agents,
+            n_agents=num_twins * agents,
             discrete_actions=model.discrete_actions,
             hidden_sizes=model.net.hidden_sizes,
             predict_delta=model.predict_delta,
@@ -248,7 +375,8 @@ class BatchedTwins(_TwinsBase):
             normalizer_eps=model.input_normalizer.eps,
         )
         twin.net.activations = copy.deepcopy(model.net.activations)
-        return twin.to(next(model.parameters()).device)
+        reference = next(model.parameters())
+        return twin.to(device=reference.device, dtype=reference.dtype)
 
     @classmethod
     def supports(cls, world_model: nn.Module) -> bool:
@@ -272,28 +400,31 @@ class BatchedTwins(_TwinsBase):
     def parameters(self) -> list[nn.Parameter]:
         return list(self._leaves.values())
 
+    def _leaf_names(self) -> list[str]:
+        return list(self._leaves)
+
     def canonical(self) -> dict[str, torch.Tensor]:
         return {
-            name: leaf.view(TWINS, *self.model_params[name].shape)
+            name: leaf.view(self.num_twins, *self.model_params[name].shape)
             for name, leaf in self._leaves.items()
         }
 
-    @staticmethod
-    def _double(x: torch.Tensor, dim: int, model: GaussianWorldModel) -> torch.Tensor:
-        """``x`` for both twins: a new twin dim at ``dim`` (single agent), or the agents twice."""
-        x = x.unsqueeze(dim).expand(*x.shape[:dim], TWINS, *x.shape[dim:])
+    def _double(self, x: torch.Tensor, dim: int, model: GaussianWorldModel) -> torch.Tensor:
+        """``x`` for every twin: a new twin dim at ``dim`` (single agent), or the agents T times."""
+        twins = self.num_twins
+        x = x.unsqueeze(dim).expand(*x.shape[:dim], twins, *x.shape[dim:])
         if model.n_agents is None:
             return x
-        return x.reshape(*x.shape[:dim], TWINS * x.shape[dim + 1], *x.shape[dim + 2 :])
+        return x.reshape(*x.shape[:dim], twins * x.shape[dim + 1], *x.shape[dim + 2 :])
 
     def prepare(self, hyper: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Per-column loss coefficients ``[2 M]`` (twin-major) from ``hyper [2, n]``."""
+        """Per-column loss coefficients ``[T M]`` (twin-major) from ``hyper [T, n]``."""
         columns = sum(self._columns)
         coefficients = {}
         for name, i in self.index.items():
             value = hyper[:, i]
             if value.dim() == 1:
-                value = value.unsqueeze(-1).expand(TWINS, columns)
+                value = value.unsqueeze(-1).expand(self.num_twins, columns)
             coefficients[name] = value.reshape(-1)
         return coefficients
 
@@ -312,23 +443,27 @@ class BatchedTwins(_TwinsBase):
         batch_shape = batch.batch_size
         if len(nlls) == 1:
             nll = -nlls[0]
-        else:  # [*B, 2, M] twin-major, every group's columns in the model's order
-            pieces = [n.view(*batch_shape, TWINS, m) for n, m in zip(nlls, self._columns)]
+        else:  # [*B, T, M] twin-major, every group's columns in the model's order
+            pieces = [n.view(*batch_shape, self.num_twins, m) for n, m in zip(nlls, self._columns)]
             nll = -torch.cat(pieces, -1).view(*batch_shape, -1)
         mask = self.world_model.agent_mask(batch)
         if mask is not None:
-            mask = mask.unsqueeze(-2).expand(*batch_shape, TWINS, mask.shape[-1])
+            mask = mask.unsqueeze(-2).expand(*batch_shape, self.num_twins, mask.shape[-1])
             mask = mask.reshape(*batch_shape, -1)
         # Columns are reduced independently and summed: one call = base loss + sample loss.
         objective = self.loss_module.objective(nll, mask, **prepared)
         mean, worst = column_stats(nll, mask)
-        return objective, mean.view(TWINS, -1), worst.view(TWINS, -1)
+        return objective, mean.view(self.num_twins, -1), worst.view(self.num_twins, -1)
 
 
 def make_twins(
-    world_model: nn.Module, loss_module: LossModule, names: list[str], vectorize: str
+    world_model: nn.Module,
+    loss_module: LossModule,
+    names: list[str],
+    vectorize: str,
+    num_twins: int = TWINS,
 ) -> _TwinsBase:
-    """Builds the twins: ``"batched"``, ``"vmap"`` or ``"auto"`` (batched when supported)."""
+    """Builds ``num_twins`` twins: ``"batched"``, ``"vmap"`` or ``"auto"`` (batched if it can)."""
     if vectorize not in ("auto", "batched", "vmap"):
         raise ValueError(f"vectorize must be 'auto', 'batched' or 'vmap', got {vectorize!r}")
     batched_ok = BatchedTwins.supports(world_model)
@@ -338,5 +473,5 @@ def make_twins(
             f"use 'vmap' (or 'auto') for a {type(world_model).__name__}"
         )
     if vectorize == "batched" or (vectorize == "auto" and batched_ok):
-        return BatchedTwins(world_model, loss_module, names)
-    return VmapTwins(world_model, loss_module, names)
+        return BatchedTwins(world_model, loss_module, names, num_twins)
+    return VmapTwins(world_model, loss_module, names, num_twins)

@@ -12,7 +12,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, column_stats
-from torchrl_bv.meta._optim import check_optimizer_class, make_optimizer
+from torchrl_bv.meta._optim import check_optimizer_class, learner_groups, make_optimizer
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.optim import TAdam
 
@@ -94,7 +94,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
         self.optimizer_class = check_optimizer_class(optimizer_class, stacked=False)
         self.optimizer = make_optimizer(
             self.optimizer_class,
-            self.world_model.parameters(),
+            learner_groups(self.world_model),
             lr=self.lr,
             kwargs=self.optimizer_kwargs,
             stacked=False,

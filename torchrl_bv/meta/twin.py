@@ -1,8 +1,7 @@
-"""Twin-learner meta-optimisation of the loss hyperparameters (DESIGN.md section 3)."""
+"""Twin-learner meta-optimisation of the loss hyperparameters (``docs/method.md``)."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -11,41 +10,53 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, _non_negative_float
-from torchrl_bv.meta._optim import check_optimizer_class, copy_learner_state_, make_optimizer
-from torchrl_bv.meta._twins import coefficient_index, make_twins
+from torchrl_bv.meta._base import (
+    LOG_KEYS,
+    EpochTrainerBase,
+    _non_negative_float,
+    _positive_int,
+)
+from torchrl_bv.meta._optim import check_optimizer_class, make_optimizer
+from torchrl_bv.meta._twins import coefficient_index, make_twins, per_agent_names
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.optim import TAdam
 
 __all__ = ["TwinMetaOptimizer"]
 
-BASE, SAMPLE = 0, 1
-
 
 class TwinMetaOptimizer(EpochTrainerBase):
     r"""Meta-optimises the loss hyperparameters while training the world model (twins).
 
-    Each call of :meth:`train_epoch` follows DESIGN.md section 3 exactly:
+    The whole method, one meta round at a time (by default one round per epoch, as in the
+    reference; see :meth:`_round`):
 
-    1. both twins start equal (parameters *and* optimiser state);
-    2. the *base* twin trains one epoch with the policy mean :math:`\bar\alpha`, the
-       *sample* twin with :math:`\alpha \sim \pi`, on the same mini-batches in the same
-       order. The twins are one stacked parameter set (leading dimension 2) trained in one
-       pass (agent-batched copies of the model, or :func:`torch.vmap`; see ``vectorize``)
-       and one :class:`~torchrl_bv.optim.TAdam` with ``stacked_dims=1`` (or another
-       element-wise ``optimizer_class``), so a step is two independent optimiser steps;
-    3. the meta-objective scores both on the validation data:
-       :math:`\Delta L = L(\theta_{sample}) - L(\theta_{base})`;
+    1. all twins start equal (parameters *and* optimiser state);
+    2. the *base* twin trains with the policy mean :math:`\bar\alpha`, each of the
+       ``num_samples`` *sample* twins with its own :math:`\alpha_k \sim \pi`, on the same
+       mini-batches in the same order. The twins are one stacked parameter set (leading
+       dimension ``1 + num_samples``) trained in one pass (agent-batched copies of the
+       model, or :func:`torch.vmap`; see ``vectorize``) by one stacked optimiser in which
+       every twin (and every agent) is its own learner;
+    3. the meta-objective scores every twin on the validation data:
+       :math:`\Delta L_k = L(\theta_k) - L(\theta_{base})`;
     4. the meta-policy takes one REINFORCE step on
-       :math:`J = \Delta L \log \pi(\alpha) - c_H\, \mathcal{H}(\pi)` (``c_H = 0`` by default);
-    5. the loser is overwritten by the winner (``ΔL <= 0``: the sample twin wins),
-       optimiser state included, and the winner is written into ``world_model``.
+       :math:`J = \frac1K \sum_k \Delta L_k \log \pi(\alpha_k) - c_H\, \mathcal{H}(\pi)`
+       (the base twin is the baseline of every sample; ``c_H = 0`` by default);
+    5. the best twin (a sample wins ties with the base) overwrites the others, optimiser
+       state included, and is written into ``world_model``; the loss module's ``alpha``
+       (and ``beta``) are set to :math:`\bar\alpha`, the value logged as ``alpha_mean``.
 
-    A twin whose training loss or meta-objective is NaN/inf loses the epoch and the policy
-    step is skipped (logged as ``nonfinite_base``/``nonfinite_sample``); if both are
-    non-finite a :class:`~torchrl_bv.meta.errors.MetaOptimizationError` is raised before
-    anything is overwritten.
+    With ``per_agent=True`` (the paper's reading for several agents) every agent has its
+    own alpha, its own meta-objective value (``meta_objective.column_values``) and its own
+    winner decision; its REINFORCE term uses its own :math:`\Delta L`. Agents are
+    independent models, so this equals separate twin runs per agent.
+
+    A twin whose training loss or meta-objective is NaN/inf loses the round and the
+    policy terms that involve it are skipped (logged as ``nonfinite_base`` /
+    ``nonfinite_sample``); if every twin is non-finite a
+    :class:`~torchrl_bv.meta.errors.MetaOptimizationError` is raised before anything is
+    overwritten.
 
     Args:
         loss_module: an :class:`~torchrl_bv.objectives.IDMOLoss` or
@@ -57,29 +68,36 @@ class TwinMetaOptimizer(EpochTrainerBase):
 
     Keyword Args:
         policy: the meta-policy; its names are loss hyperparameters: ``"alpha"``,
-            ``"beta"`` (SPMO), or one ``"alpha_<group>"`` per agent group of a
-            multi-group model (each group trained with its own alpha). Defaults to
-            ``BetaMetaPolicy({"alpha": (0, 1)})``.
+            ``"beta"`` (SPMO), one ``"alpha_<group>"`` per agent group of a multi-group
+            model, or one per agent (:func:`per_agent_names`). Defaults to
+            ``BetaMetaPolicy({"alpha": (0, 1)})``, or one alpha per agent with ``per_agent``.
         lr: learning rate of the world model's optimiser. Defaults to ``1e-4``.
         meta_lr: t-Adam learning rate of the meta-policy. Defaults to ``1e-4``.
         batch_size: mini-batch size. Defaults to ``64``.
-        optimizer_class: the world model's optimiser, stepping both twins as one stacked
-            learner, so it must be element-wise: :class:`~torchrl_bv.optim.TAdam` (default,
-            with ``stacked_dims=1``) or one of ``torch.optim.Adam``, ``AdamW``, ``SGD``,
-            ``RMSprop``, ``Adamax``, ``NAdam``, ``RAdam``, ``Adagrad``.
+        optimizer_class: the world model's optimiser, stepping the twins as one stacked
+            learner, so it must be element-wise: :class:`~torchrl_bv.optim.TAdam` (default)
+            or one of ``torch.optim.Adam``, ``AdamW``, ``SGD``, ``RMSprop``, ``Adamax``,
+            ``NAdam``, ``RAdam``, ``Adagrad``.
         optimizer_kwargs: extra options of ``optimizer_class`` (besides ``lr``).
         entropy_coef: weight of the policy-entropy bonus. Defaults to ``0.0``.
         warmup_epochs: epochs during which the policy does not move (the twins still
             train and the winner is still kept). Defaults to ``0``.
+        num_samples: sample twins per round, each with its own draw of alpha (``K``). More
+            draws average the policy gradient over ``K`` comparisons for the price of
+            ``K - 1`` more stacked twins. Defaults to ``1`` (the reference).
+        meta_every: mini-batches per meta round; ``None`` (default, the reference) is one
+            round per epoch. Smaller rounds give more policy steps per epoch; each round
+            scores every twin on the validation data.
+        per_agent: one alpha, meta-objective value and winner decision per agent.
         seed: seed of the batch order and of the policy draws. Defaults to ``0``.
         drop_last: drop an incomplete last mini-batch. Defaults to ``False``.
         val_statistics: also log the kept model's validation NLL mean/worst.
         vectorize: how the twins are stacked: ``"vmap"`` (any world model, through
             :func:`torch.vmap`), ``"batched"`` (``GaussianWorldModel`` or
-            ``MultiGroupWorldModel``: the twins are twice the agents of agent-batched
-            copies of the group models) or ``"auto"`` (default: batched when possible, else
-            vmap). On a CPU the batched twins are the faster form; the measured ratios are
-            printed by ``benchmarks/bench_twin_epoch.py``.
+            ``MultiGroupWorldModel``: the twins are extra agents of agent-batched copies of
+            the group models) or ``"auto"`` (default: batched when possible, else vmap). On
+            a CPU the batched twins are the faster form; the measured ratios are printed by
+            ``benchmarks/bench_twin_epoch.py``.
 
     Examples:
         >>> import torch
@@ -94,11 +112,14 @@ class TwinMetaOptimizer(EpochTrainerBase):
         ...     return TensorDict(observation=obs, action=act, next=nxt, batch_size=[n])
         >>> train, val = transitions(256), transitions(64)
         >>> model = GaussianWorldModel(2, 1, hidden_sizes=(16,)).fit_normalizer(train)
-        >>> twins = TwinMetaOptimizer(IDMOLoss(model), WeightedMeanWorst(0.5), lr=1e-3)
+        >>> loss = IDMOLoss(model)
+        >>> twins = TwinMetaOptimizer(loss, WeightedMeanWorst(0.5), lr=1e-3, num_samples=2)
         >>> stats = twins.train_epoch(train, val)
         >>> sorted(k for k in stats if k.startswith("alpha"))
         ['alpha_mean', 'alpha_sample']
         >>> stats["winner_sample"] in (0.0, 1.0)
+        True
+        >>> float(loss.alpha) == stats["alpha_mean"]  # the loss holds the alpha in use
         True
     """
 
@@ -115,6 +136,9 @@ class TwinMetaOptimizer(EpochTrainerBase):
         optimizer_kwargs: dict[str, Any] | None = None,
         entropy_coef: float = 0.0,
         warmup_epochs: int = 0,
+        num_samples: int = 1,
+        meta_every: int | None = None,
+        per_agent: bool = False,
         seed: int = 0,
         drop_last: bool = False,
         val_statistics: bool = True,
@@ -137,10 +161,26 @@ class TwinMetaOptimizer(EpochTrainerBase):
                 f"loss_module must have an alpha to meta-optimise (IDMOLoss or SPMOLoss), got "
                 f"{type(loss_module).__name__}; train Mean/Worst with FixedAlphaTrainer"
             )
-        policy = BetaMetaPolicy() if policy is None else policy
+        if not isinstance(per_agent, bool):
+            raise ValueError(f"per_agent must be a bool, got {per_agent!r}")
+        agent_names = per_agent_names(self.world_model)
+        if policy is None:
+            ranges = {name: (0.0, 1.0) for name in (agent_names if per_agent else ["alpha"])}
+            policy = BetaMetaPolicy(ranges)
         if not isinstance(policy, BetaMetaPolicy):
             raise ValueError(f"policy must be a BetaMetaPolicy, got {type(policy).__name__}")
-        coefficient_index(self.world_model, list(policy.names))  # validates the names
+        if per_agent:
+            if list(policy.names) != agent_names:
+                raise ValueError(
+                    f"per_agent=True needs one policy name per agent, {agent_names}, got "
+                    f"{list(policy.names)}"
+                )
+            if not callable(getattr(meta_objective, "column_values", None)):
+                raise ValueError(
+                    "per_agent=True needs a meta-objective with per-agent values "
+                    f"(a column_values(world_model, data) method), got {meta_objective!r}"
+                )
+        self.index = coefficient_index(self.world_model, list(policy.names))  # validates names
         if "beta" in policy.names and not hasattr(loss_module, "beta"):
             raise ValueError(
                 f"policy has a 'beta' but {type(loss_module).__name__} has no beta (use SPMOLoss)"
@@ -151,6 +191,9 @@ class TwinMetaOptimizer(EpochTrainerBase):
             or warmup_epochs < 0
         ):
             raise ValueError(f"warmup_epochs must be an int >= 0, got {warmup_epochs!r}")
+        self.num_samples = _positive_int("num_samples", num_samples)
+        self.meta_every = None if meta_every is None else _positive_int("meta_every", meta_every)
+        self.per_agent = per_agent
         self.optimizer_class = check_optimizer_class(optimizer_class, stacked=True)
         self.policy = policy
         self.meta_lr = _non_negative_float("meta_lr", meta_lr)
@@ -158,52 +201,82 @@ class TwinMetaOptimizer(EpochTrainerBase):
         self.warmup_epochs = warmup_epochs
         self.meta_optimizer = policy.make_optimizer(lr=self.meta_lr)
 
-        self.twins = make_twins(self.world_model, loss_module, list(policy.names), vectorize)
+        num_twins = 1 + self.num_samples
+        self.twins = make_twins(
+            self.world_model, loss_module, list(policy.names), vectorize, num_twins
+        )
         self.vectorize = type(self.twins).__name__
         self.optimizer = make_optimizer(
             self.optimizer_class,
-            self.twins.parameters(),
+            self.twins.param_groups(),
             lr=self.lr,
             kwargs=self.optimizer_kwargs,
             stacked=True,
         )
-        # [2, n]: the values the base and the sample twin train with in the current epoch.
-        self.epoch_hyperparameters = torch.stack([policy.mean().detach()] * 2)
+        # One decision per agent column, or one for the whole model (columns=None).
+        columns = sum(sub.num_columns for sub in self.world_model.submodels())
+        self._decisions: list[list[int] | None] = (
+            [[c] for c in range(columns)] if per_agent else [None]
+        )
+        # [T, n]: the values the twins train with in the current round.
+        self.epoch_hyperparameters = torch.stack([policy.mean().detach()] * num_twins)
+        self._set_loss_coefficients(policy.mean().detach())
 
     # ------------------------------------------------------------ parameters
     @property
     def twin_params(self) -> TensorDict:
-        """The twins' parameters as one TensorDict of batch size ``[2]`` (shares storage).
+        """The twins' parameters as one TensorDict of batch size ``[T]`` (shares storage).
 
-        Index 0 is the base twin, 1 the sample twin; keys are the world model's nested
+        Index 0 is the base twin, 1.. the sample twins; keys are the world model's nested
         parameter names, as :meth:`tensordict.TensorDict.from_module` spells them, and every
         entry has the model parameter's shape behind the twin dimension.
         """
         return self.twins.as_tensordict()
 
     @torch.no_grad()
-    def _copy_twin(self, src: int, dst: int) -> None:
-        self.twins.copy(src, dst)
-        copy_learner_state_(self.optimizer, src, dst)
+    def _copy_twin(self, src: int, dst: int, columns: list[int] | None = None) -> None:
+        self.twins.copy(src, dst, columns, optimizer=self.optimizer)
+
+    @torch.no_grad()
+    def _set_loss_coefficients(self, hyper: torch.Tensor) -> None:
+        """Writes ``hyper [n]`` into the loss's coefficient buffers (per column if needed)."""
+        for name, i in self.index.items():
+            setattr(self.loss_module, name, hyper[i].to(getattr(self.loss_module, name).dtype))
 
     # ----------------------------------------------------------------- epoch
-    def _train_epoch(
-        self, train_data: TensorDictBase, val_data: TensorDictBase | None
-    ) -> dict[str, float]:
-        if val_data is None:
-            raise ValueError("val_data is required: the twins are compared on it")
+    def _scores(self, val_data: TensorDictBase) -> list[float] | torch.Tensor:
+        """The meta-objective of the model: a float, or ``[M]`` per agent (``per_agent``)."""
+        if not self.per_agent:
+            return self._meta(val_data)
+        with torch.no_grad():
+            values = self.meta_objective.column_values(self.world_model, val_data)
+        return torch.as_tensor(values, dtype=torch.float64).reshape(-1).tolist()
+
+    def _draw(self) -> torch.Tensor:
+        """``num_samples`` draws of the policy, ``[K, n]``."""
+        return torch.stack(
+            [self.policy.sample(generator=self.generator) for _ in range(self.num_samples)]
+        )
+
+    def _round(
+        self,
+        batches: list[TensorDictBase],
+        val_data: TensorDictBase,
+        samples: torch.Tensor,
+        *,
+        update_policy: bool,
+    ) -> dict[str, Any]:
+        """One meta round: train every twin on ``batches``, score, step, keep the best."""
         policy = self.policy
+        twins = self.num_samples + 1
         device = self.twins.parameters()[0].device
-        self.twins.refresh_normalizers()
         with torch.no_grad():
             hyper_mean = policy.mean().detach()
-        hyper_sample = policy.sample(generator=self.generator)
-        hyper = torch.stack([hyper_mean, hyper_sample]).to(device)
+        hyper = torch.cat([hyper_mean[None], samples]).to(device)
         self.epoch_hyperparameters = hyper
 
         prepared = self.twins.prepare(hyper)
         mean_sum = worst_sum = None
-        batches = self.epoch_batches(train_data)
         for batch in batches:
             objective, mean, worst = self.twins.step(batch, prepared)
             objective.backward()
@@ -212,50 +285,122 @@ class TwinMetaOptimizer(EpochTrainerBase):
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
         # A NaN/inf NLL of a valid sample in any batch makes that twin's sum non-finite:
-        # one check per epoch instead of one device sync (or extra ops) per step.
-        finite = torch.isfinite(mean_sum).all(-1)
+        # one check per round instead of one device sync (or extra ops) per step.
+        finite_columns = torch.isfinite(mean_sum).cpu()  # [T, M]
 
-        meta = []
-        for index in (BASE, SAMPLE):
+        scores = []
+        for index in range(twins):
             self.twins.load_into_model(index)
-            meta.append(self._meta(val_data))
-        ok = [bool(finite[i]) and math.isfinite(meta[i]) for i in (BASE, SAMPLE)]
-        if not any(ok):
+            scores.append(self._scores(val_data))
+        # [T, D]: one row per twin, one column per decision (the model, or each agent)
+        meta = torch.tensor(scores, dtype=torch.float64).reshape(twins, -1)
+        ok = torch.stack(
+            [
+                finite_columns.all(-1) if cols is None else finite_columns[:, cols].all(-1)
+                for cols in self._decisions
+            ],
+            -1,
+        ) & torch.isfinite(meta)
+        if not bool(ok.any(0).all()):
             raise MetaOptimizationError(
-                f"epoch {self.epoch}: both twins are non-finite (training loss finite: "
-                f"{finite.tolist()}, meta-objective: base={meta[BASE]!r}, "
-                f"sample={meta[SAMPLE]!r}); lower lr or check the data for NaN/inf"
+                f"epoch {self.epoch}: every twin is non-finite (training loss finite: "
+                f"{finite_columns.all(-1).tolist()}, meta-objective: {meta.tolist()}); "
+                "lower lr or check the data for NaN/inf"
             )
-        delta = meta[SAMPLE] - meta[BASE] if all(ok) else math.nan
-        update = all(ok) and self.epoch >= self.warmup_epochs
-        if update:
-            log_prob = policy.log_prob(hyper_sample)
-            objective = delta * log_prob
+        delta = torch.where(ok[1:] & ok[:1], meta[1:] - meta[:1], torch.nan)  # [K, D]
+        usable = torch.isfinite(delta)
+        updated = update_policy and bool(usable.any())
+        if updated:
+            log_probs = torch.stack([policy.log_probs(sample) for sample in samples])  # [K, n]
+            if self.per_agent:  # hyperparameter i is agent column i
+                terms = delta.to(log_probs.dtype).nan_to_num() * log_probs
+            else:
+                terms = delta.to(log_probs.dtype).nan_to_num() * log_probs.sum(-1, keepdim=True)
+            counts = usable.sum(0).clamp_min(1).to(terms.dtype)
+            objective = (terms.sum(0) / counts).sum()
             if self.entropy_coef:
                 objective = objective - self.entropy_coef * policy.entropy()
             self.meta_optimizer.zero_grad()
             objective.backward()
             self.meta_optimizer.step()
-        winner = SAMPLE if (not ok[BASE] or (ok[SAMPLE] and delta <= 0)) else BASE
-        self._copy_twin(winner, 1 - winner)
-        self.twins.load_into_model(winner)
+        # Best twin per decision; on a tie a sample beats the base (reference rule).
+        ranked = torch.where(ok, meta, torch.inf)
+        best_sample = ranked[1:].argmin(0) + 1
+        sample_wins = ranked[1:].min(0).values <= ranked[0]
+        winners = torch.where(sample_wins, best_sample, torch.zeros_like(best_sample))
+        for cols, winner in zip(self._decisions, winners.tolist()):
+            for other in range(twins):
+                if other != winner:
+                    self._copy_twin(winner, other, cols)
+        self.twins.load_into_model(0)  # every twin now holds the kept model
+        self._set_loss_coefficients(hyper_mean)
+
+        kept_mean = self._kept(mean_sum, winners)
+        kept_worst = self._kept(worst_sum, winners)
+        return {
+            "hyper_mean": hyper_mean,
+            "hyper_sample": samples[0],
+            "meta": meta,
+            "delta": delta,
+            "winners": winners,
+            "ok": ok,
+            "updated": updated,
+            "train_mean": kept_mean / len(batches),
+            "train_worst": kept_worst / len(batches),
+        }
+
+    def _kept(self, per_twin: torch.Tensor, winners: torch.Tensor) -> torch.Tensor:
+        """Columns ``[M]`` of the kept twin(s) of a ``[T, M]`` statistic."""
+        per_twin = per_twin.detach().cpu()
+        if not self.per_agent:
+            return per_twin[int(winners[0])]
+        return per_twin[winners, torch.arange(per_twin.shape[1])]
+
+    def _train_epoch(
+        self, train_data: TensorDictBase, val_data: TensorDictBase | None
+    ) -> dict[str, float]:
+        if val_data is None:
+            raise ValueError("val_data is required: the twins are compared on it")
+        self.twins.refresh_normalizers()
+        samples = self._draw()  # before the shuffle: the reference's order of draws
+        batches = self.epoch_batches(train_data)
+        size = len(batches) if self.meta_every is None else self.meta_every
+        update = self.epoch >= self.warmup_epochs
+        rounds = []
+        for start in range(0, len(batches), size):
+            if start:
+                samples = self._draw()
+            chunk = batches[start : start + size]
+            rounds.append(self._round(chunk, val_data, samples, update_policy=update))
+        last = rounds[-1]
+        winners = torch.stack([r["winners"] for r in rounds])
+        weights = torch.tensor([len(batches[i : i + size]) for i in range(0, len(batches), size)])
+        train_mean = sum(w * r["train_mean"] for w, r in zip(weights, rounds)) / weights.sum()
+        train_worst = sum(w * r["train_worst"] for w, r in zip(weights, rounds)) / weights.sum()
+        meta, winner = last["meta"], last["winners"]
+        kept_meta = meta.gather(0, winner[None]).squeeze(0)
 
         stats = {}
-        for i, name in enumerate(policy.names):
-            stats[LOG_KEYS.mean(name)] = float(hyper_mean[i])
-            stats[LOG_KEYS.sample(name)] = float(hyper_sample[i])
+        for i, name in enumerate(self.policy.names):
+            stats[LOG_KEYS.mean(name)] = float(last["hyper_mean"][i])
+            stats[LOG_KEYS.sample(name)] = float(last["hyper_sample"][i])
+        alphas = [i for i, n in enumerate(self.policy.names) if n.startswith("alpha")]
+        if "alpha" not in self.policy.names and alphas:  # per group / agent: their mean too
+            stats[LOG_KEYS.mean("alpha")] = float(last["hyper_mean"][alphas].mean())
+            stats[LOG_KEYS.sample("alpha")] = float(last["hyper_sample"][alphas].mean())
         stats.update(
             {
-                LOG_KEYS.meta_base: meta[BASE],
-                LOG_KEYS.meta_sample: meta[SAMPLE],
-                LOG_KEYS.meta_delta: delta,
-                LOG_KEYS.winner_sample: float(winner == SAMPLE),
-                LOG_KEYS.policy_updated: float(update),
-                LOG_KEYS.nonfinite_base: float(not ok[BASE]),
-                LOG_KEYS.nonfinite_sample: float(not ok[SAMPLE]),
-                LOG_KEYS.train_nll_mean: float(mean_sum[winner].mean() / len(batches)),
-                LOG_KEYS.train_nll_worst: float(worst_sum[winner].mean() / len(batches)),
-                LOG_KEYS.val_meta: meta[winner],
+                LOG_KEYS.meta_base: float(meta[0].mean()),
+                LOG_KEYS.meta_sample: float(meta[1].mean()),
+                LOG_KEYS.meta_delta: float(last["delta"][0].mean()),
+                LOG_KEYS.winner_sample: float((winners > 0).double().mean()),
+                LOG_KEYS.policy_updated: float(sum(r["updated"] for r in rounds) / len(rounds)),
+                LOG_KEYS.nonfinite_base: float(any(not r["ok"][0].all() for r in rounds)),
+                LOG_KEYS.nonfinite_sample: float(any(not r["ok"][1:].all() for r in rounds)),
+                LOG_KEYS.meta_rounds: float(len(rounds)),
+                LOG_KEYS.train_nll_mean: float(train_mean.mean()),
+                LOG_KEYS.train_nll_worst: float(train_worst.mean()),
+                LOG_KEYS.val_meta: float(kept_meta.mean()),
             }
         )
         stats.update(self._validation_statistics(val_data))

@@ -295,11 +295,17 @@ class WorstNLLLoss(_NLLLossMixin, LossModule):
 
 
 def _check_coefficient(name: str, value: float | torch.Tensor, *, allow_above_one: bool) -> float:
+    """Checks a coefficient: a number, or a tensor of one value per model column."""
     if isinstance(value, torch.Tensor):
-        if value.numel() != 1:
+        if value.dim() > 1 or value.numel() == 0:
             raise ValueError(
-                f"{name} must be a scalar, got a tensor of shape {tuple(value.shape)}."
+                f"{name} must be a scalar or one value per model column, got a tensor of "
+                f"shape {tuple(value.shape)}."
             )
+        if value.numel() > 1:
+            for number in value.detach().reshape(-1).tolist():
+                _check_coefficient(name, number, allow_above_one=allow_above_one)
+            return value
         number = float(value.detach())
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
         number = float(value)
@@ -352,9 +358,21 @@ class _CoefficientMixin(_NLLLossMixin):
                 name, value, allow_above_one=self.__dict__.get("allow_alpha_above_one", False)
             )
             if isinstance(value, torch.Tensor):
-                # In place, like torchrl does for floats: device/dtype and aliases stay valid.
-                with torch.no_grad():
-                    buffers[name].copy_(value.reshape(buffers[name].shape))
+                subs = getattr(self.world_model, "submodels", lambda: [self.world_model])()
+                columns = sum(getattr(sub, "num_columns", 1) for sub in subs)
+                if value.numel() not in (1, columns):
+                    raise ValueError(
+                        f"{name} must be a scalar or one value per model column ({columns}), "
+                        f"got a tensor of shape {tuple(value.shape)}."
+                    )
+                current = buffers[name]
+                value = value.detach().to(device=current.device, dtype=current.dtype)
+                if value.numel() == current.numel():
+                    # In place, like torchrl does for floats: device/dtype and aliases stay valid.
+                    with torch.no_grad():
+                        current.copy_(value.reshape(current.shape))
+                else:  # one value per column (per-group or per-agent alphas)
+                    buffers[name] = value.clone().reshape(value.shape if value.dim() else ())
                 return
         super().__setattr__(name, value)
 
