@@ -79,13 +79,22 @@ class Coefficient:
     low_open: bool = False
     hint: str = ""
 
-    def check(self, name: str, value: float | torch.Tensor) -> float:
-        """Returns ``value`` as a float, or raises :class:`ValueError` naming ``name``."""
+    def check(self, name: str, value: float | torch.Tensor) -> float | torch.Tensor:
+        """Returns ``value`` as a float, or raises :class:`ValueError` naming ``name``.
+
+        A 1-d tensor (one value per model column, e.g. per-agent alphas) is checked
+        element-wise and returned as it is.
+        """
         if isinstance(value, torch.Tensor):
-            if value.numel() != 1:
+            if value.dim() > 1 or value.numel() == 0:
                 raise ValueError(
-                    f"{name} must be a scalar, got a tensor of shape {tuple(value.shape)}."
+                    f"{name} must be a scalar or one value per model column, got a tensor of "
+                    f"shape {tuple(value.shape)}."
                 )
+            if value.numel() > 1:
+                for number in value.detach().reshape(-1).tolist():
+                    self.check(name, number)
+                return value
             number = float(value.detach())
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             number = float(value)
@@ -432,8 +441,19 @@ class NLLLossBase:
         buffers = self.__dict__.get("_buffers")
         if bounds is not None and name in bounds and buffers is not None and name in buffers:
             bounds[name].check(name, value)
-            # In place, like torchrl does for floats: device/dtype and aliases stay valid.
-            with torch.no_grad():
-                buffers[name].copy_(torch.as_tensor(value).reshape(buffers[name].shape))
+            current = buffers[name]
+            value = torch.as_tensor(value).detach().to(device=current.device, dtype=current.dtype)
+            columns = self.world_model.num_columns
+            if value.numel() not in (1, columns):
+                raise ValueError(
+                    f"{name} must be a scalar or one value per model column ({columns}), got "
+                    f"a tensor of shape {tuple(value.shape)}."
+                )
+            if value.numel() == current.numel():
+                # In place, like torchrl does for floats: device/dtype and aliases stay valid.
+                with torch.no_grad():
+                    current.copy_(value.reshape(current.shape))
+            else:  # one value per column (per-group or per-agent coefficients), or back
+                buffers[name] = value.clone().reshape(value.shape if value.numel() > 1 else ())
             return
         super().__setattr__(name, value)
