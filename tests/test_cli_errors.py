@@ -39,8 +39,17 @@ def _one_line_error(status, err, *needles):
         ),
         (
             ["meta_objective=open_loop", "meta_objective.horizon=-1"],
-            ["meta_objective.horizon: expected an integer >= 0"],
+            ["meta_objective.horizon: expected an integer >= 1"],
         ),
+        (
+            ["meta_objective=open_loop", "meta_objective.horizon=0"],
+            ["meta_objective.horizon: expected an integer >= 1, got 0."],
+        ),
+        (
+            ["meta_objective.shift=min"],
+            ["meta_objective.shift: expected one of utopia, none, got 'min'."],
+        ),
+        (["eval.horizons=[0,10]"], ["eval.horizons: expected integers >= 1, got [0, 10]."]),
         (["train.batch_size=0"], ["train.batch_size: expected an integer >= 1, got 0."]),
         (["split.by=day"], ["split.by: expected one of episode, transition, got 'day'."]),
     ],
@@ -64,7 +73,7 @@ def test_horizon_longer_than_every_validation_episode(cli, tmp_path, datasets):
         f"hydra.run.dir={run_dir}",
     )
     _one_line_error(
-        status, err, "meta_objective.horizon=40 is longer than every validation episode", "needs 41"
+        status, err, "meta_objective.horizon=40 is longer than every validation episode", "needs 40"
     )
     assert not run_dir.exists()
 

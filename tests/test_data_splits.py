@@ -106,10 +106,10 @@ def test_random_split(data):
 def test_windows_are_consecutive_inside_one_episode(data):
     val = split_by_episode(data, seed=0).validation
     w = sample_windows(val, horizon=10, num_windows=64, seed=0)
-    assert w.batch_size == (64, 11)
+    assert w.batch_size == (64, 10)  # H = 10 transitions
     assert bool((w["episode"] == w["episode"][:, :1]).all())
-    torch.testing.assert_close(w["step"] - w["step"][:, :1], torch.arange(11).expand(64, 11))
-    # H + 2 chained states: next observation of j is the observation of j + 1
+    torch.testing.assert_close(w["step"] - w["step"][:, :1], torch.arange(10).expand(64, 10))
+    # H + 1 chained states: next observation of j is the observation of j + 1
     torch.testing.assert_close(w["next", "observation"][:, :-1], w["observation"][:, 1:])
     # without replacement, distinct starts
     starts = list(zip(w["episode"][:, 0].tolist(), w["step"][:, 0].tolist()))
@@ -118,7 +118,7 @@ def test_windows_are_consecutive_inside_one_episode(data):
 
 def test_windows_match_the_source_rows():
     data = example_transitions(episode_length=[3, 8])
-    w = sample_windows(data, horizon=4, num_windows=4, seed=0)
+    w = sample_windows(data, horizon=5, num_windows=4, seed=0)
     # the only valid starts are rows 3..6 (episode 1, steps 0..3)
     assert sorted(w["step"][:, 0].tolist()) == [0, 1, 2, 3]
     for k in range(4):
@@ -132,7 +132,7 @@ def test_windows_deterministic_and_with_replacement(data):
     b = sample_windows(data, horizon=1, num_windows=16, seed=5)
     assert torch.equal(a["observation"], b["observation"])
     small = example_transitions(episode_length=[4])
-    w = sample_windows(small, horizon=2, num_windows=10, seed=0, replace=True)
+    w = sample_windows(small, horizon=3, num_windows=10, seed=0, replace=True)
     assert w.batch_size == (10, 3) and set(w["step"][:, 0].tolist()) <= {0, 1}
 
 
@@ -140,16 +140,18 @@ def test_windows_errors():
     data = example_transitions(episode_length=[5, 7])
     with pytest.raises(
         WindowError,
-        match=r"no episode is long enough for horizon=7 \(needs 8 consecutive transitions, "
+        match=r"no episode is long enough for horizon=8 \(needs 8 consecutive transitions, "
         r"the longest run has 7\)",
     ):
-        sample_windows(data, horizon=7, num_windows=1)
+        sample_windows(data, horizon=8, num_windows=1)
+    assert sample_windows(data, horizon=7, num_windows=1).batch_size == (1, 7)
     with pytest.raises(
-        WindowError, match="num_windows=5 exceeds the 4 distinct windows for horizon=4"
+        WindowError, match="num_windows=5 exceeds the 4 distinct windows for horizon=5"
     ):
-        sample_windows(data, horizon=4, num_windows=5)
-    with pytest.raises(WindowError, match="horizon: expected an integer >= 0, got -1"):
-        sample_windows(data, horizon=-1, num_windows=1)
+        sample_windows(data, horizon=5, num_windows=5)
+    for bad in (-1, 0, True):
+        with pytest.raises(WindowError, match=f"horizon: expected an integer >= 1, got {bad}"):
+            sample_windows(data, horizon=bad, num_windows=1)
     with pytest.raises(WindowError, match="num_windows: expected an integer >= 1, got 0"):
         sample_windows(data, horizon=1, num_windows=0)
 

@@ -92,8 +92,12 @@ def test_meta_objective_group(compose_train):
     cfg = compose_train("meta_objective=open_loop", "meta_objective.horizon=10")
     mo = build("meta_objective", cfg.meta_objective)
     assert type(mo).__name__ == "OpenLoopNLL" and mo.horizon == 10
+    assert mo.shift == "utopia"  # the paper's eq. 18 by default
     mo = build("meta_objective", compose_train("meta_objective.w=0.25").meta_objective)
-    assert type(mo).__name__ == "WeightedMeanWorst" and mo.w == 0.25
+    assert type(mo).__name__ == "WeightedMeanWorst" and mo.w == 0.25 and mo.shift == "utopia"
+    for group in ("weighted", "open_loop"):
+        cfg = compose_train(f"meta_objective={group}", "meta_objective.shift=none")
+        assert build("meta_objective", cfg.meta_objective).shift == "none"
 
 
 def test_reference_study_grids(compose_train):

@@ -6,7 +6,7 @@ Typical use::
     ds = load_dataset(path, env_name="lunar_lander")           # validated, memory-mapped
     train, validation, test = split_by_episode(ds.data, fractions=(0.7, 0.21, 0.09), seed=0)
     rb = make_replay_buffer(train, batch_size=64)              # torchrl TensorDictReplayBuffer
-    windows = sample_windows(validation, horizon=10, num_windows=256, seed=0)  # [K, H + 1]
+    windows = sample_windows(validation, horizon=10, num_windows=256, seed=0)  # [K, H]
 
 The TensorDict layout is ``docs/architecture.md`` section 1; keys are in
 :mod:`torchrl_bv.data.keys`.
@@ -24,7 +24,7 @@ Examples:
     >>> rb.sample()["adversary", "observation"].shape
     torch.Size([64, 3, 16])
     >>> sample_windows(validation, horizon=10, num_windows=8, seed=0).batch_size
-    torch.Size([8, 11])
+    torch.Size([8, 10])
 """
 
 from torchrl_bv.data.collect import (

@@ -1,16 +1,18 @@
-"""Sequence windows for open-loop objectives: H + 2 consecutive states inside one episode.
+"""Sequence windows for open-loop objectives: H + 1 consecutive states inside one episode.
 
-A window starting at transition i is the H + 1 transitions i, ..., i + H; it holds the
-H + 2 states ``observation[i : i + H + 1]`` and ``("next", "observation")[i + H]`` with the
-H + 1 actions in between. A start is valid when all these transitions belong to the same
-episode with consecutive ``step`` values, so windows never cross an episode boundary or a
-gap left by a split.
+The horizon H is the number of steps ahead of the scored state (``H = 1``: the one-step
+prediction, as in :class:`torchrl_bv.meta.OpenLoopNLL`). A window of horizon H starting at
+transition i is the H transitions i, ..., i + H - 1; it holds the H + 1 states
+``observation[i : i + H]`` and ``("next", "observation")[i + H - 1]`` with the H actions in
+between. A start is valid when all these transitions belong to the same episode with
+consecutive ``step`` values, so windows never cross an episode boundary or a gap left by
+a split.
 
 Examples:
     >>> from torchrl_bv.data import sample_windows
     >>> from torchrl_bv.data.synthetic import example_transitions
     >>> data = example_transitions(episode_length=[4, 12])
-    >>> windows = sample_windows(data, horizon=3, num_windows=5, seed=0)
+    >>> windows = sample_windows(data, horizon=4, num_windows=5, seed=0)
     >>> windows.batch_size
     torch.Size([5, 4])
     >>> bool((windows["episode"] == windows["episode"][:, :1]).all())
@@ -51,22 +53,22 @@ def longest_run(data: TensorDictBase) -> int:
 
 
 def window_starts(data: TensorDictBase, *, horizon: int) -> torch.Tensor:
-    """Indices i at which a window of ``horizon + 1`` transitions fits (see module docstring).
+    """Indices i at which a window of ``horizon`` transitions fits (see module docstring).
 
     Examples:
         >>> from torchrl_bv.data.synthetic import example_transitions
-        >>> window_starts(example_transitions(episode_length=[3, 4]), horizon=2).tolist()
+        >>> window_starts(example_transitions(episode_length=[3, 4]), horizon=3).tolist()
         [0, 3, 4]
     """
-    if not isinstance(horizon, int) or horizon < 0:
-        raise WindowError(None, f"horizon: expected an integer >= 0, got {horizon!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise WindowError(None, f"horizon: expected an integer >= 1, got {horizon!r}")
     n = data.shape[0]
-    if n < horizon + 1:
+    if n < horizon:
         return torch.zeros(0, dtype=torch.int64)
     linked = _links(data)
     count = torch.cat([torch.zeros(1, dtype=torch.int64), torch.cumsum(linked.long(), 0)])
-    starts = torch.arange(n - horizon)
-    return starts[count[starts + horizon] - count[starts] == horizon]
+    starts = torch.arange(n - horizon + 1)
+    return starts[count[starts + horizon - 1] - count[starts] == horizon - 1]
 
 
 def sample_windows(
@@ -77,18 +79,19 @@ def sample_windows(
     seed: int = 0,
     replace: bool = False,
 ) -> TensorDictBase:
-    """Draw ``num_windows`` windows of ``horizon + 1`` transitions, each inside one episode.
+    """Draw ``num_windows`` windows of ``horizon`` transitions, each inside one episode.
 
     Args:
         data: transitions ``[N]`` (a dataset or one of its splits).
-        horizon: H, the number of open-loop prediction steps (H + 2 states per window).
+        horizon: H >= 1, the number of steps ahead of the scored state (H transitions,
+            H + 1 states per window).
         num_windows: K.
         seed: seed of the draw; the same seed gives the same windows.
         replace: draw start indices with replacement. Without replacement (default) K may
             not exceed the number of valid starts.
 
     Returns:
-        A ``TensorDict`` of batch size ``[K, H + 1]`` (in memory), ``[k, j]`` being the
+        A ``TensorDict`` of batch size ``[K, H]`` (in memory), ``[k, j]`` being the
         transition j steps after the window's start.
 
     Raises:
@@ -101,7 +104,7 @@ def sample_windows(
     if starts.numel() == 0:
         raise WindowError(
             None,
-            f"no episode is long enough for horizon={horizon} (needs {horizon + 1} consecutive "
+            f"no episode is long enough for horizon={horizon} (needs {horizon} consecutive "
             f"transitions, the longest run has {longest_run(data)})",
         )
     gen = torch.Generator().manual_seed(seed)
@@ -115,5 +118,5 @@ def sample_windows(
                 f"horizon={horizon}; lower it or pass replace=True",
             )
         chosen = starts[torch.randperm(starts.numel(), generator=gen)[:num_windows]]
-    index = chosen.unsqueeze(-1) + torch.arange(horizon + 1)
+    index = chosen.unsqueeze(-1) + torch.arange(horizon)
     return data[index]

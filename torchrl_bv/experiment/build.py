@@ -54,8 +54,15 @@ def validate_config(cfg: DictConfig) -> None:
     mo = cfg.get("meta_objective") or {}
     if "w" in mo and (not _is_real(mo.w) or not 0.0 <= float(mo.w) <= 1.0):
         raise ConfigError(f"meta_objective.w: expected a number in [0, 1], got {mo.w!r}.")
-    if "horizon" in mo:
-        _int_at_least(cfg, "meta_objective.horizon", 0)
+    if "horizon" in mo:  # steps ahead of the scored prediction: 1 is the one-step NLL
+        _int_at_least(cfg, "meta_objective.horizon", 1)
+    if "shift" in mo and str(mo.get("_target_", "")).startswith("torchrl_bv.meta."):
+        from torchrl_bv.meta.objectives import SHIFTS
+
+        if mo.shift not in SHIFTS:
+            raise ConfigError(
+                f"meta_objective.shift: expected one of {', '.join(SHIFTS)}, got {mo.shift!r}."
+            )
     if "num_sequences" in mo and mo.num_sequences is not None:
         _int_at_least(cfg, "meta_objective.num_sequences", 1)
     if "split" in cfg and cfg.split.by not in SPLITS:
@@ -66,16 +73,19 @@ def validate_config(cfg: DictConfig) -> None:
     if "eval" in cfg:
         _int_at_least(cfg, "eval.num_sequences", 1)
         for h in cfg.eval.horizons:
-            if not _is_int(h) or h < 0:
+            if not _is_int(h) or h < 1:
                 raise ConfigError(
-                    f"eval.horizons: expected integers >= 0, got {list(cfg.eval.horizons)}."
+                    f"eval.horizons: expected integers >= 1, got {list(cfg.eval.horizons)}."
                 )
     if "dataset" in cfg:
         _int_at_least(cfg, "dataset.size", 1)
 
 
 def check_horizon(cfg: DictConfig, validation: Any) -> None:
-    """The open-loop meta-objective needs a validation episode of ``horizon + 1`` transitions.
+    """The open-loop meta-objective needs a validation episode of ``horizon`` transitions.
+
+    ``horizon`` is the number of steps ahead of the scored prediction (``1``: the one-step
+    NLL), so a window of ``horizon`` consecutive transitions is needed.
 
     ``meta_objective.num_sequences`` is lowered (with a warning) to the number of distinct
     validation windows when it asks for more.
@@ -95,7 +105,7 @@ def check_horizon(cfg: DictConfig, validation: Any) -> None:
         longest = int(torch.unique(episode, return_counts=True)[1].max()) if len(episode) else 0
         raise ConfigError(
             f"meta_objective.horizon={horizon} is longer than every validation episode "
-            f"(needs {horizon + 1} consecutive transitions, the longest has {longest})."
+            f"(needs {horizon} consecutive transitions, the longest has {longest})."
         )
     wanted = mo.get("num_sequences")
     if wanted is not None and wanted > available:

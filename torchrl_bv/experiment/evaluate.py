@@ -29,8 +29,10 @@ def evaluate_test_split(
 
     ``nll_mean`` / ``nll_worst`` are the mean and the largest per-sample NLL
     (:class:`~torchrl_bv.meta.WeightedMeanWorst` with ``w = 0`` and ``w = 1``; with several
-    agents, per agent and then averaged). ``open_loop_nll_h{H}`` is
-    :class:`~torchrl_bv.meta.OpenLoopNLL` with horizon ``H`` over ``num_sequences`` windows
+    agents, per agent and then averaged). ``open_loop_nll_h{H}`` is the raw
+    :class:`~torchrl_bv.meta.OpenLoopNLL` with horizon ``H``, the mean NLL of the prediction
+    ``H`` steps ahead (``open_loop_nll_h1``: one step, ``open_loop_nll_h10``: ten steps, the
+    first ``H - 1`` of them open loop), over ``num_sequences`` windows of ``H`` transitions
     (fewer if the split holds fewer; ``None`` if no test episode is long enough).
 
     Examples:
@@ -51,18 +53,19 @@ def evaluate_test_split(
     try:
         with torch.no_grad():
             results: dict[str, float | None] = {
-                "nll_mean": WeightedMeanWorst(0.0)(world_model, test),
-                "nll_worst": WeightedMeanWorst(1.0)(world_model, test),
+                "nll_mean": WeightedMeanWorst(0.0, shift="none")(world_model, test),
+                "nll_worst": WeightedMeanWorst(1.0, shift="none")(world_model, test),
             }
             for h in horizons:
                 available = int(window_starts(test, horizon=int(h)).numel())
                 key = f"open_loop_nll_h{int(h)}"
                 if available == 0:
-                    log.warning("%s: no test episode holds %d transitions; left empty", key, h + 1)
+                    log.warning("%s: no test episode holds %d transitions; left empty", key, h)
                     results[key] = None
                     continue
                 k = min(int(num_sequences), available)
-                results[key] = OpenLoopNLL(int(h), num_sequences=k, seed=seed)(world_model, test)
+                objective = OpenLoopNLL(int(h), shift="none", num_sequences=k, seed=seed)
+                results[key] = objective(world_model, test)
     finally:
         world_model.train(was_training)
     return results

@@ -3,13 +3,22 @@
 from torchrl_bv.meta._base import LOG_KEYS, EpochLogKeys
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.fixed import FixedAlphaTrainer
-from torchrl_bv.meta.objectives import MetaObjective, OpenLoopNLL, WeightedMeanWorst, nll_statistics
+from torchrl_bv.meta.objectives import (
+    SHIFTS,
+    ColumnMetaObjective,
+    MetaObjective,
+    OpenLoopNLL,
+    WeightedMeanWorst,
+    nll_statistics,
+)
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.meta.twin import TwinMetaOptimizer
 
 __all__ = [
     "LOG_KEYS",
+    "SHIFTS",
     "BetaMetaPolicy",
+    "ColumnMetaObjective",
     "EpochLogKeys",
     "FixedAlphaTrainer",
     "MetaObjective",

@@ -2,8 +2,19 @@
 
 A meta-objective is any callable ``(world_model, validation_data) -> float``; the twin
 scheme never differentiates it. The two provided here are those of the reference
-experiments (``DESIGN.md`` section 3), computed on the raw NLL (no utopia shift),
-under :func:`torch.no_grad` and in batches.
+experiments, the paper's eq. 17 (:class:`WeightedMeanWorst`) and eq. 18
+(:class:`OpenLoopNLL`), computed under :func:`torch.no_grad` and in batches.
+
+Both are built, as in the paper, from *utopia-shifted* losses ``l_i = NLL_i - u`` where
+``u = min_j NLL_j`` is the best NLL over the scored set (the whole validation set for
+eq. 17, the ``K`` scored windows for eq. 18), per model column (agent). This is the
+default (``shift="utopia"``); ``shift="none"`` scores the raw NLL instead. The two forms
+differ per model by ``u``, which is not the same for two models, so they can disagree on
+which of two models is better (see :class:`WeightedMeanWorst`).
+
+Both also offer :meth:`~WeightedMeanWorst.column_values`, one value per model column
+(agent), for meta-optimisers that make one decision per agent; calling the objective
+averages these values over the columns that have a valid sample.
 """
 
 from __future__ import annotations
@@ -15,15 +26,57 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-__all__ = ["MetaObjective", "OpenLoopNLL", "WeightedMeanWorst", "nll_statistics"]
+__all__ = [
+    "SHIFTS",
+    "ColumnMetaObjective",
+    "MetaObjective",
+    "OpenLoopNLL",
+    "WeightedMeanWorst",
+    "nll_statistics",
+]
+
+#: Accepted values of the ``shift`` option of the meta-objectives.
+SHIFTS = ("utopia", "none")
 
 
 @runtime_checkable
 class MetaObjective(Protocol):
-    """What :class:`~torchrl_bv.meta.TwinMetaOptimizer` accepts: lower is better."""
+    """What :class:`~torchrl_bv.meta.TwinMetaOptimizer` accepts: lower is better.
+
+    Any callable ``(world_model, data) -> float`` qualifies. A meta-objective *may* also
+    offer ``column_values(world_model, data) -> Tensor[M]``, one value per model column
+    (agent; NaN for a column without a valid sample), for meta-optimisers that make one
+    decision per agent: that optional capability is :class:`ColumnMetaObjective`, and the
+    objectives of this module have it. It is not part of this protocol, so a plain
+    function still is a :class:`MetaObjective`.
+
+    Examples:
+        >>> isinstance(lambda model, data: 0.0, MetaObjective)
+        True
+    """
 
     def __call__(self, world_model: nn.Module, data: TensorDictBase) -> float:
         """Scores ``world_model`` on ``data``."""
+        ...
+
+
+@runtime_checkable
+class ColumnMetaObjective(MetaObjective, Protocol):
+    """A :class:`MetaObjective` that can also score each model column (agent) on its own.
+
+    ``column_values(world_model, data)`` returns a tensor of shape ``[M]`` (``M`` the
+    model's columns), each computed from that column's own valid samples, NaN for a column
+    without any; ``__call__`` is the mean of the values of the columns with a valid sample.
+
+    Examples:
+        >>> isinstance(WeightedMeanWorst(0.5), ColumnMetaObjective)
+        True
+        >>> isinstance(lambda model, data: 0.0, ColumnMetaObjective)
+        False
+    """
+
+    def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
+        """Per-column values ``[M]`` of ``world_model`` on ``data`` (lower is better)."""
         ...
 
 
@@ -31,6 +84,50 @@ def _check_batch_size(batch_size: int) -> int:
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
     return batch_size
+
+
+def _check_shift(shift: str) -> str:
+    if not isinstance(shift, str) or shift not in SHIFTS:
+        raise ValueError(f"shift must be one of {', '.join(map(repr, SHIFTS))}, got {shift!r}")
+    return shift
+
+
+def _mean_over_valid(values: torch.Tensor, count: torch.Tensor) -> float:
+    """Mean of ``values`` over the columns with ``count > 0`` (NaN values propagate)."""
+    return float(values[count > 0].mean())
+
+
+@torch.no_grad()
+def _column_statistics(
+    world_model: nn.Module, data: TensorDictBase, batch_size: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-column mean, maximum, minimum and count of the valid samples' raw NLL."""
+    _check_batch_size(batch_size)
+    if data.batch_size.numel() == 0:
+        raise ValueError("data must hold at least one sample, got an empty TensorDict")
+    total = count = worst = best = None
+    for chunk in data.split(batch_size):
+        nll = -world_model.agent_log_prob(chunk)
+        nll = nll.reshape(-1, nll.shape[-1])
+        mask = world_model.agent_mask(chunk)
+        if mask is None:
+            chunk_total, chunk_count = nll.sum(0), torch.full_like(nll[0], nll.shape[0])
+            chunk_worst, chunk_best = nll.amax(0), nll.amin(0)
+        else:
+            mask = mask.reshape(nll.shape)
+            chunk_total = torch.where(mask, nll, torch.zeros_like(nll)).sum(0)
+            chunk_count = mask.sum(0).to(nll.dtype)
+            chunk_worst = torch.where(mask, nll, torch.full_like(nll, -torch.inf)).amax(0)
+            chunk_best = torch.where(mask, nll, torch.full_like(nll, torch.inf)).amin(0)
+        if total is None:
+            total, count, worst, best = chunk_total, chunk_count, chunk_worst, chunk_best
+        else:
+            total, count = total + chunk_total, count + chunk_count
+            # maximum/minimum (not fmax/fmin) so that a NaN anywhere makes the result NaN.
+            worst, best = torch.maximum(worst, chunk_worst), torch.minimum(best, chunk_best)
+    if total is None:
+        raise ValueError("data must hold at least one sample, got an empty TensorDict")
+    return total / count.clamp_min(1), worst, best, count
 
 
 @torch.no_grad()
@@ -57,44 +154,35 @@ def nll_statistics(
         >>> nll_statistics(Fixed(), data, batch_size=2)
         (tensor([3.]), tensor([6.]))
     """
-    _check_batch_size(batch_size)
-    if data.batch_size.numel() == 0:
-        raise ValueError("data must hold at least one sample, got an empty TensorDict")
-    total = count = worst = None
-    for chunk in data.split(batch_size):
-        nll = -world_model.agent_log_prob(chunk)
-        nll = nll.reshape(-1, nll.shape[-1])
-        mask = world_model.agent_mask(chunk)
-        if mask is None:
-            chunk_total, chunk_count = nll.sum(0), torch.full_like(nll[0], nll.shape[0])
-            chunk_worst = nll.amax(0)
-        else:
-            mask = mask.reshape(nll.shape)
-            chunk_total = torch.where(mask, nll, torch.zeros_like(nll)).sum(0)
-            chunk_count = mask.sum(0).to(nll.dtype)
-            chunk_worst = torch.where(mask, nll, torch.full_like(nll, -torch.inf)).amax(0)
-        if total is None:
-            total, count, worst = chunk_total, chunk_count, chunk_worst
-        else:
-            total, count = total + chunk_total, count + chunk_count
-            # maximum (not fmax) so that a NaN anywhere makes the result NaN.
-            worst = torch.maximum(worst, chunk_worst)
-    if total is None:
-        raise ValueError("data must hold at least one sample, got an empty TensorDict")
-    return total / count.clamp_min(1), worst
+    mean, worst, _, _ = _column_statistics(world_model, data, batch_size)
+    return mean, worst
 
 
 class WeightedMeanWorst:
-    """``(1 - w) * mean(NLL) + w * max(NLL)`` over the whole validation set.
+    """Eq. 17: ``(1 - w) * mean_i l_i + w * max_i l_i`` over the whole validation set.
 
-    With several model columns (agents), the statistic is computed per column (each
-    agent's mean and worst over its own samples) and the columns are *averaged*, so values
-    stay on the scale of a single agent's NLL.
+    With the default ``shift="utopia"`` (the paper's form) the per-sample losses are the
+    utopia-shifted ``l_i = NLL_i - u``, ``u = min_j NLL_j`` over the validation set, so
+    the value is ``(1 - w) * mean(NLL) + w * max(NLL) - min(NLL)``: how far the model's
+    mean and worst samples lie above its best one. ``shift="none"`` scores the raw
+    ``l_i = NLL_i`` instead (the other reasonable reading, and this library's earlier
+    default).
+
+    The paper's form is the default because it is the objective the paper meta-optimises
+    and reports. The two forms are *not* equivalent for choosing between two models: the
+    shift ``u`` depends on the model, so a twin whose best sample is much better (a lower
+    ``u``) is penalised by the shift and the winner of the twin comparison can flip (second
+    example below). The shifted form is invariant to a constant offset of all NLLs.
+
+    With several model columns (agents), the value is computed per column (each agent's
+    own valid samples and its own ``u``; :meth:`column_values`) and ``__call__`` averages
+    the columns that have a valid sample, so values stay on the scale of a single agent.
 
     Args:
         w: weight of the worst sample, in ``[0, 1]``.
 
     Keyword Args:
+        shift: ``"utopia"`` (default, the paper's eq. 17) or ``"none"`` (raw NLL).
         batch_size: validation samples evaluated at once. Defaults to ``16384``.
 
     Examples:
@@ -105,50 +193,102 @@ class WeightedMeanWorst:
         ...     def agent_mask(self, td): return None
         >>> data = TensorDict(nll=torch.tensor([[1.0, 0.0], [2.0, 0.0], [6.0, 4.0]]),
         ...                   batch_size=[3])
-        >>> WeightedMeanWorst(0.25)(Fixed(), data)  # mean(0.75*3 + 0.25*6, 0.75*4/3 + 0.25*4)
+        >>> objective = WeightedMeanWorst(0.25)  # l = NLL - min, per column
+        >>> objective.column_values(Fixed(), data)  # 0.75*(3-1) + 0.25*(6-1), 0.75*4/3 + 0.25*4
+        tensor([2.7500, 2.0000])
+        >>> objective(Fixed(), data)
+        2.375
+        >>> WeightedMeanWorst(0.25, shift="none")(Fixed(), data)  # mean(0.75*3 + 0.25*6, 2)
         2.875
+
+        Which of two models is better depends on the shift (``w = 0``):
+
+        >>> a = TensorDict(nll=torch.tensor([[1.0], [2.0], [2.0], [3.0]]), batch_size=[4])
+        >>> b = TensorDict(nll=torch.tensor([[0.0], [2.0], [2.0], [3.5]]), batch_size=[4])
+        >>> WeightedMeanWorst(0.0)(Fixed(), a), WeightedMeanWorst(0.0)(Fixed(), b)  # a wins
+        (1.0, 1.875)
+        >>> raw = WeightedMeanWorst(0.0, shift="none")
+        >>> raw(Fixed(), a), raw(Fixed(), b)  # b wins
+        (2.0, 1.875)
     """
 
-    def __init__(self, w: float = 0.5, *, batch_size: int = 16384) -> None:
+    def __init__(self, w: float = 0.5, *, shift: str = "utopia", batch_size: int = 16384) -> None:
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0:
             raise ValueError(f"w must be a float in [0, 1], got {w!r}")
         self.w = float(w)
+        self.shift = _check_shift(shift)
         self.batch_size = _check_batch_size(batch_size)
 
+    def _columns(
+        self, world_model: nn.Module, data: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, worst, best, count = _column_statistics(world_model, data, self.batch_size)
+        # No 0 * inf: w = 0 is the mean and w = 1 the worst exactly.
+        if self.w == 0.0:
+            value = mean
+        elif self.w == 1.0:
+            value = worst
+        else:
+            value = (1.0 - self.w) * mean + self.w * worst
+        if self.shift == "utopia":
+            value = value - best
+        return torch.where(count > 0, value, torch.full_like(value, torch.nan)), count
+
+    def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
+        """One value per model column (agent), ``[M]``; NaN for a column without samples.
+
+        Args:
+            world_model: a model with ``agent_log_prob(td) -> [*B, M]`` and ``agent_mask``.
+            data: validation transitions ``[N]``.
+        """
+        return self._columns(world_model, data)[0]
+
     def __call__(self, world_model: nn.Module, data: TensorDictBase) -> float:
-        """Scores ``world_model`` on ``data`` (lower is better)."""
-        mean, worst = nll_statistics(world_model, data, batch_size=self.batch_size)
-        return float(((1.0 - self.w) * mean + self.w * worst).mean())
+        """Scores ``world_model`` on ``data`` (lower is better): the mean over columns."""
+        return _mean_over_valid(*self._columns(world_model, data))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(w={self.w})"
+        return f"{type(self).__name__}(w={self.w}, shift={self.shift!r})"
 
 
 class OpenLoopNLL:
-    """NLL of the state ``horizon + 1`` steps ahead after an open-loop mean rollout.
+    """Eq. 18: NLL of the state ``horizon`` steps ahead after an open-loop mean rollout.
 
-    For each validation window starting at ``t_k`` the model's *mean* prediction is rolled
-    forward ``horizon`` steps from the recorded state ``s_{t_k}`` with the recorded
-    actions; the score is ``-log p(s_{t_k+H+1} | s_hat_{t_k+H}, a_{t_k+H})``, averaged over
-    the windows. ``horizon=0`` is the one-step NLL. For a multi-group model every group's
-    model rolls its own agents' observations forward and the per-agent scores are
-    averaged (valid agents only).
+    **Horizon convention: ``horizon=H`` scores the prediction ``H`` steps ahead**, so
+    ``H = 1`` is the one-step NLL of the training loss (as the paper says, "the same as the
+    low-level loss"). For each validation window starting at ``t_k`` the model's *mean*
+    prediction is rolled forward ``H - 1`` steps from the recorded state ``s_{t_k}`` with the
+    recorded actions; the window's score is
+    ``NLL_k = -log p(s_{t_k+H} | s_hat_{t_k+H-1}, a_{t_k+H-1})`` (``s_hat_{t_k} = s_{t_k}``).
 
-    Windows are TensorDicts of batch size ``[K, L]`` with ``L >= horizon + 1`` consecutive
+    With the default ``shift="utopia"`` (the paper's form) the value is
+    ``mean_k (NLL_k - u)`` with ``u = min_k NLL_k`` over the ``K`` scored windows;
+    ``shift="none"`` is the raw ``mean_k NLL_k``. As for :class:`WeightedMeanWorst`, the
+    paper's form is the default, and the shift can change which of two models (twins) is
+    better, since ``u`` differs between them.
+
+    For a multi-group model every group's model rolls its own agents' observations
+    forward; each column (agent) is scored over the windows where it is valid at the
+    scored step, with its own ``u`` (:meth:`column_values`), and ``__call__`` averages
+    the columns that have a valid window.
+
+    Windows are TensorDicts of batch size ``[K, L]`` with ``L >= horizon`` consecutive
     transitions of one episode (layout of ``docs/architecture.md`` section 1); flat
     transition data ``[N]`` is cut into windows once by ``window_sampler`` (default
     :func:`torchrl_bv.data.sample_windows`) with ``num_sequences`` and ``seed``, and the
     windows are cached for that data object, so every epoch scores the same windows.
 
     Args:
-        horizon: number ``H >= 0`` of open-loop steps before the scored one.
+        horizon: number ``H >= 1`` of steps ahead of the scored prediction (``H - 1``
+            open-loop steps before it).
 
     Keyword Args:
+        shift: ``"utopia"`` (default, the paper's eq. 18) or ``"none"`` (raw NLL).
         num_sequences: number ``K`` of windows drawn from flat data (``None``, or more
             than the data holds: every distinct window). Ignored when windows are passed.
         seed: seed of the window draw.
         batch_size: windows rolled out at once. Defaults to ``4096``.
-        window_sampler: ``(data, *, horizon, num_windows, seed) -> TensorDict[K, H+1]``.
+        window_sampler: ``(data, *, horizon, num_windows, seed) -> TensorDict[K, H]``.
 
     Examples:
         >>> import torch
@@ -159,9 +299,17 @@ class OpenLoopNLL:
         ...     return TensorDict(observation=torch.randn(*shape, 2), action=torch.randn(*shape, 1),
         ...                       next=TensorDict(observation=torch.randn(*shape, 2),
         ...                                       batch_size=shape), batch_size=shape)
-        >>> windows = td(5, 4)  # 5 windows of 4 transitions: H = 3 fits
-        >>> score = OpenLoopNLL(horizon=3)(model, windows)
+        >>> windows = td(5, 4)  # 5 windows of 4 transitions: H = 4 fits
+        >>> score = OpenLoopNLL(horizon=4)(model, windows)
         >>> isinstance(score, float)
+        True
+
+        With ``H = 1`` the per-window NLL is the model's one-step NLL on the first
+        transition; the utopia shift subtracts the best window's:
+
+        >>> nll = -model.agent_log_prob(windows[:, 0])  # [K, 1]
+        >>> values = OpenLoopNLL(horizon=1).column_values(model, windows)
+        >>> torch.allclose(values, nll.mean(0) - nll.min(0).values)
         True
     """
 
@@ -169,13 +317,14 @@ class OpenLoopNLL:
         self,
         horizon: int = 1,
         *,
+        shift: str = "utopia",
         num_sequences: int | None = None,
         seed: int = 0,
         batch_size: int = 4096,
         window_sampler: Callable[..., TensorDictBase] | None = None,
     ) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 0:
-            raise ValueError(f"horizon must be an int >= 0, got {horizon!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
         if num_sequences is not None and (
             isinstance(num_sequences, bool)
             or not isinstance(num_sequences, int)
@@ -185,6 +334,7 @@ class OpenLoopNLL:
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ValueError(f"seed must be an int, got {seed!r}")
         self.horizon = horizon
+        self.shift = _check_shift(shift)
         self.num_sequences = num_sequences
         self.seed = seed
         self.batch_size = _check_batch_size(batch_size)
@@ -194,9 +344,9 @@ class OpenLoopNLL:
     def windows(self, data: TensorDictBase) -> TensorDictBase:
         """The ``[K, L]`` windows scored for ``data`` (``data`` itself if already windows)."""
         if data.batch_dims == 2:
-            if data.shape[1] < self.horizon + 1:
+            if data.shape[1] < self.horizon:
                 raise ValueError(
-                    f"windows must hold at least horizon + 1 = {self.horizon + 1} transitions, "
+                    f"windows must hold at least horizon = {self.horizon} transitions, "
                     f"got batch size {tuple(data.shape)}"
                 )
             return data
@@ -225,45 +375,68 @@ class OpenLoopNLL:
 
     @torch.no_grad()
     def column_nll(self, world_model: nn.Module, windows: TensorDictBase) -> torch.Tensor:
-        """Open-loop NLL per window and model column, ``[K, M]`` (masks not applied).
+        """Raw open-loop NLL per window and model column, ``[K, M]`` (masks not applied).
 
         Args:
             world_model: a ``GaussianWorldModel`` or ``MultiGroupWorldModel``.
-            windows: ``[K, L]`` windows with ``L >= horizon + 1``.
+            windows: ``[K, L]`` windows with ``L >= horizon``.
         """
         submodels = world_model.submodels()
         obs_keys = [m.tensor_keys.observation for m in submodels]
         state = [windows[:, 0].get(key) for key in obs_keys]
-        for j in range(self.horizon):
+        for j in range(self.horizon - 1):
             step = windows[:, j].copy()
             for i, (model, key) in enumerate(zip(submodels, obs_keys)):
                 step.set(key, state[i])
                 state[i] = model.get_dist(step).mean
-        last = windows[:, self.horizon].copy()
+        last = windows[:, self.horizon - 1].copy()
         for key, value in zip(obs_keys, state):
             last.set(key, value)
         return -world_model.agent_log_prob(last)
 
-    def __call__(self, world_model: nn.Module, data: TensorDictBase) -> float:
-        """Mean open-loop NLL over the windows of ``data`` (lower is better)."""
+    @torch.no_grad()
+    def _columns(
+        self, world_model: nn.Module, data: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         windows = self.windows(data)
         if windows.batch_size.numel() == 0:
             raise ValueError("data must hold at least one window, got an empty TensorDict")
-        total = count = None
-        with torch.no_grad():
-            for chunk in windows.split(self.batch_size):
-                nll = self.column_nll(world_model, chunk)
-                mask = world_model.agent_mask(chunk[:, self.horizon])
-                if mask is None:
-                    mask = torch.ones_like(nll, dtype=torch.bool)
-                chunk_total = torch.where(mask, nll, torch.zeros_like(nll)).sum(0)
-                chunk_count = mask.sum(0).to(nll.dtype)
-                total = chunk_total if total is None else total + chunk_total
-                count = chunk_count if count is None else count + chunk_count
+        total = count = best = None
+        for chunk in windows.split(self.batch_size):
+            nll = self.column_nll(world_model, chunk)
+            mask = world_model.agent_mask(chunk[:, self.horizon - 1])
+            if mask is None:
+                mask = torch.ones_like(nll, dtype=torch.bool)
+            chunk_total = torch.where(mask, nll, torch.zeros_like(nll)).sum(0)
+            chunk_count = mask.sum(0).to(nll.dtype)
+            chunk_best = torch.where(mask, nll, torch.full_like(nll, torch.inf)).amin(0)
+            if total is None:
+                total, count, best = chunk_total, chunk_count, chunk_best
+            else:
+                total, count = total + chunk_total, count + chunk_count
+                best = torch.minimum(best, chunk_best)  # NaN propagates
         if total is None:
             raise ValueError("data must hold at least one window, got an empty TensorDict")
-        valid = count > 0
-        return float((total[valid] / count[valid]).mean())
+        value = total / count.clamp_min(1)
+        if self.shift == "utopia":
+            value = value - best
+        return torch.where(count > 0, value, torch.full_like(value, torch.nan)), count
+
+    def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
+        """One value per model column (agent), ``[M]``; NaN for a column without windows.
+
+        Args:
+            world_model: a ``GaussianWorldModel`` or ``MultiGroupWorldModel``.
+            data: validation transitions ``[N]`` or windows ``[K, L]``.
+        """
+        return self._columns(world_model, data)[0]
+
+    def __call__(self, world_model: nn.Module, data: TensorDictBase) -> float:
+        """Mean open-loop value over the windows of ``data`` and the columns (lower is better)."""
+        return _mean_over_valid(*self._columns(world_model, data))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(horizon={self.horizon}, num_sequences={self.num_sequences})"
+        return (
+            f"{type(self).__name__}(horizon={self.horizon}, shift={self.shift!r}, "
+            f"num_sequences={self.num_sequences})"
+        )

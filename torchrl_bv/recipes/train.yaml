@@ -50,7 +50,7 @@ train:
   progress: true          # show a tqdm progress bar
 
 eval:                     # final evaluation on the TEST split, written to results.json
-  horizons: [1, 10]       # open-loop NLL horizons H
+  horizons: [1, 10]       # open-loop NLL horizons H, steps ahead (1: the one-step NLL); raw NLL
   num_sequences: 256      # windows per horizon (fewer if the split holds fewer)
 
 resume: false             # continue the run found in the run directory (from its last checkpoint)

@@ -7,5 +7,5 @@ hydra:
   sweeper:
     params:
       recipe: lunar_lander/mean,lunar_lander/worst,lunar_lander/idmo_mo,lunar_lander/spmo_mo  # methods compared
-      meta_objective.horizon: 1,10  # H
+      meta_objective.horizon: 1,10  # H, steps ahead (1: the one-step NLL)
       seed: range(10)     # 10 seeds per condition

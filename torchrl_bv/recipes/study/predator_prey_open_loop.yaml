@@ -7,5 +7,5 @@ hydra:
   sweeper:
     params:
       recipe: predator_prey/mean,predator_prey/worst,predator_prey/idmo_mo,predator_prey/spmo_mo  # methods compared
-      meta_objective.horizon: 1,10  # H
+      meta_objective.horizon: 1,10  # H, steps ahead (1: the one-step NLL)
       seed: range(10)     # 10 seeds per condition
