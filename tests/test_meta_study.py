@@ -1,5 +1,10 @@
 """The meta-objective steers alpha: w = 1 (worst validation NLL) wants more worst-case weight
-than w = 0 (mean validation NLL) on data with heavy-tailed noise."""
+than w = 0 (mean validation NLL) on data with heavy-tailed noise.
+
+These runs score the raw NLL (``shift="none"``). With the default utopia shift, w = 0 is
+``mean - min`` rather than the mean, which here also rewards the wider predictions of a
+larger alpha: the final alpha at w = 0 is about 0.70 instead of 0.43 (seeds 0-2), and
+the gap to w = 1 (about 0.82 in both forms) is too small to test per seed."""
 
 import pytest
 import torch
@@ -23,7 +28,12 @@ def _final_alpha(w, seed, train, val, epochs):
     torch.manual_seed(seed)
     model = GaussianWorldModel(2, 1, hidden_sizes=(16,)).fit_normalizer(train)
     twins = TwinMetaOptimizer(
-        IDMOLoss(model), WeightedMeanWorst(w), lr=3e-3, meta_lr=5e-2, batch_size=32, seed=seed
+        IDMOLoss(model),
+        WeightedMeanWorst(w, shift="none"),
+        lr=3e-3,
+        meta_lr=5e-2,
+        batch_size=32,
+        seed=seed,
     )
     for _ in range(epochs):
         twins.train_epoch(train, val)

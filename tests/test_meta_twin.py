@@ -342,7 +342,8 @@ def test_fixed_alpha_trainer_equals_hand_written_loop():
     train, val = _single(96), _single(32, 1)
     model = _single_model(train)
     reference = copy.deepcopy(model)
-    trainer = FixedAlphaTrainer(IDMOLoss(model, alpha=0.3), WeightedMeanWorst(0.0), lr=1e-2)
+    raw_mean = WeightedMeanWorst(0.0, shift="none")  # the raw mean NLL, as val_nll_mean
+    trainer = FixedAlphaTrainer(IDMOLoss(model, alpha=0.3), raw_mean, lr=1e-2)
     ref_opt = RefTAdam(reference.parameters(), lr=1e-2)
     ref_loss = IDMOLoss(reference, alpha=0.3)
     gen = torch.Generator().manual_seed(0)
@@ -353,7 +354,7 @@ def test_fixed_alpha_trainer_equals_hand_written_loop():
     for p, q in zip(model.parameters(), reference.parameters()):
         torch.testing.assert_close(p, q)
     assert stats["alpha_mean"] == pytest.approx(0.3)
-    assert stats["val_meta"] == pytest.approx(WeightedMeanWorst(0.0)(reference, val), rel=1e-5)
+    assert stats["val_meta"] == pytest.approx(raw_mean(reference, val), rel=1e-5)
     assert stats["val_nll_mean"] == pytest.approx(stats["val_meta"], rel=1e-5)
 
 
