@@ -120,7 +120,8 @@ def test_masked_padding_with_nan_does_not_reach_the_gradient():
 def test_open_loop_nll_rolls_the_torchrl_model_out():
     model = torchrl_model()
     windows = torch.stack([transitions(3, seed=s) for s in range(4)])  # [K=4, L=3]
-    # Hand rollout: two steps of the distribution mean, then the NLL of the third target.
+    # Hand rollout, H = 3: two steps of the distribution mean, then the NLL of the third
+    # recorded target.
     with torch.no_grad():
         state = windows[:, 0]["observation"]
         for j in range(2):
@@ -129,8 +130,11 @@ def test_open_loop_nll_rolls_the_torchrl_model_out():
             state = model.get_dist(step).mean
         last = windows[:, 2].clone()
         last["observation"] = state
-        expected = float(reference_nll(model, last).mean())
-    assert OpenLoopNLL(horizon=2)(model, windows) == pytest.approx(expected, rel=1e-5)
+        nll = reference_nll(model, last)
+    raw = OpenLoopNLL(horizon=3, shift="none")(model, windows)
+    assert raw == pytest.approx(float(nll.mean()), rel=1e-5)
+    shifted = OpenLoopNLL(horizon=3)(model, windows)  # the paper's utopia-shifted form
+    assert shifted == pytest.approx(float(nll.mean() - nll.min()), rel=1e-4, abs=1e-5)
 
 
 def test_twins_train_a_torchrl_model_like_two_sequential_trainings():

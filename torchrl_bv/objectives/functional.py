@@ -25,6 +25,7 @@ from __future__ import annotations
 import torch
 
 __all__ = [
+    "column_best",
     "column_count",
     "column_cvar",
     "column_mean",
@@ -59,14 +60,8 @@ def utopia_shift(
         ``(l, u)`` with ``l`` shaped like ``nll`` and ``u`` of shape ``[M]``.
     """
     if utopia is None:
-        detached = _flat(nll.detach())
-        if mask is None:
-            u = detached.amin(0)
-        else:
-            detached = torch.where(_flat(mask), detached, torch.full_like(detached, torch.inf))
-            u = detached.amin(0)
-            # A column without any valid sample has no minimum; any finite u works there.
-            u = torch.where(torch.isfinite(u), u, torch.zeros_like(u))
+        # A column without any valid sample has no minimum; any finite u works there.
+        u = column_best(nll.detach(), mask)
     else:
         u = torch.as_tensor(utopia, dtype=nll.dtype, device=nll.device).expand(nll.shape[-1])
     shifted = nll - u
@@ -114,6 +109,22 @@ def column_worst(
     m = _flat(mask)
     worst = torch.where(m, flat, torch.full_like(flat, -torch.inf)).amax(0)
     return torch.where(m.any(0), worst, torch.full_like(worst, empty))
+
+
+def column_best(
+    loss: torch.Tensor, mask: torch.Tensor | None = None, *, empty: float = 0.0
+) -> torch.Tensor:
+    """Per-column minimum over valid samples (``empty`` for a column with none): ``[M]``.
+
+    NaN in a valid sample propagates. ``empty=math.inf`` gives the identity of a running
+    minimum.
+    """
+    flat = _flat(loss)
+    if mask is None:
+        return flat.amin(0)
+    m = _flat(mask)
+    best = torch.where(m, flat, torch.full_like(flat, torch.inf)).amin(0)
+    return torch.where(m.any(0), best, torch.full_like(best, empty))
 
 
 def column_cvar(
