@@ -193,3 +193,29 @@ def test_twins_refuse_a_policy_range_outside_the_coefficient_bounds():
     loose = CVaRIDMOLoss(model, allow_alpha_above_one=True)
     policy = BetaMetaPolicy({"alpha": (0, 3), "q": (0.1, 0.5)})
     assert TwinMetaOptimizer(loose, WeightedMeanWorst(0.5), policy=policy).policy is policy
+
+
+def test_per_agent_levels_through_the_twins():
+    g = torch.Generator().manual_seed(0)
+    n = 64
+    td = TensorDict(
+        {
+            ("adversary", "observation"): torch.randn(n, 2, 3, generator=g),
+            ("adversary", "action"): torch.randint(4, (n, 2), generator=g),
+            ("next", "adversary", "observation"): torch.randn(n, 2, 3, generator=g),
+        },
+        batch_size=[n],
+    )
+    torch.manual_seed(0)
+    model = GaussianWorldModel(
+        3, 4, group="adversary", n_agents=2, discrete_actions=True, hidden_sizes=(8,)
+    ).fit_normalizer(td)
+    loss = CVaRNLLLoss(model)
+    twins = TwinMetaOptimizer(loss, WeightedMeanWorst(0.5), per_agent=True, batch_size=32)
+    assert list(twins.policy.names) == ["q_adversary_0", "q_adversary_1"]
+    stats = twins.train_epoch(td, td)
+    # The loss holds the per-agent mean levels the base twin trained with.
+    assert loss.q.shape == (2,)
+    used = torch.tensor([stats["q_adversary_0_mean"], stats["q_adversary_1_mean"]])
+    torch.testing.assert_close(loss.q, used)
+    assert 0.0 < stats["q_adversary_0_sample"] < 1.0
