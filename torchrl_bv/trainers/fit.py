@@ -183,7 +183,10 @@ def fit(
             },
         )
 
-    names = list(getattr(getattr(trainer, "policy", None), "names", ["alpha"]))
+    # The progress bar shows the meta-policy's values, or else the loss's own coefficients.
+    policy, loss = getattr(trainer, "policy", None), getattr(trainer, "loss_module", None)
+    coefficients = list(getattr(loss, "coefficients", None) or ["alpha"])
+    names = list(policy.names) if policy is not None else coefficients
     bar = tqdm(
         range(start, epochs), initial=start, total=epochs, disable=not progress, desc="epoch"
     )
