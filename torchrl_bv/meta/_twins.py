@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -33,6 +34,9 @@ from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import column_stats
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
+
+if TYPE_CHECKING:
+    from torchrl_bv.meta.policy import BetaMetaPolicy
 
 __all__ = ["BatchedTwins", "VmapTwins", "learner_layout", "make_twins", "per_agent_names"]
 
@@ -127,7 +131,7 @@ def coefficient_index(loss_module: LossModule, names: list[str]) -> dict[str, in
     return index
 
 
-def check_policy_ranges(loss_module: LossModule, policy) -> None:
+def check_policy_ranges(loss_module: LossModule, policy: BetaMetaPolicy) -> None:
     """Raises :class:`ValueError` if a policy range leaves its coefficient's bounds."""
     bounds = loss_module.coefficient_bounds()
     for name, low, high in zip(policy.names, policy.low.tolist(), policy.high.tolist()):

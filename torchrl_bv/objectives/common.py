@@ -335,6 +335,7 @@ class NLLLossBase:
         raise NotImplementedError
 
     def _extra_out_keys(self) -> list[str]:
+        """Names of the metrics :meth:`_extra_metrics` adds (part of ``out_keys``)."""
         return []
 
     def _extra_metrics(self, loss, mask, utopia, coefficients) -> dict[str, torch.Tensor]:
