@@ -127,7 +127,7 @@ def _reach(target: float, *, parametrization: str = "mean_concentration", steps:
     gen = torch.Generator().manual_seed(0)
     means = []
     for _ in range(steps):
-        base = float(policy.mean())
+        base = float(policy.mean().detach())
         alpha = policy.sample(generator=gen)
         delta = abs(float(alpha) - target) - abs(base - target)
         opt.zero_grad()

@@ -95,3 +95,33 @@ def test_optimizer_swapped_from_the_command_line(
     assert status == 0, err
     tadam = json.loads((tmp_path / "tadam" / "results.json").read_text())
     assert tadam["test"]["nll_mean"] != results["test"]["nll_mean"]
+
+
+def test_per_agent_k_samples_and_rounds_through_the_cli(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        "recipe=predator_prey/spmo_mo",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        "meta.per_agent=true",
+        "meta.num_samples=2",
+        "meta.meta_every=2",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert status == 0, err
+    scalars = _scalars(run_dir)
+    for name in ("alpha_adversary_0", "alpha_adversary_2", "alpha_agent_0"):
+        assert sorted(scalars[f"{name}_mean"]) == [0, 1], name
+    assert all(v > 1 for v in scalars["meta_rounds"].values())
+    # with 4 agents and several rounds, the share of decisions won by a sample is a fraction
+    assert all(0.0 <= v <= 1.0 for v in scalars["winner_sample"].values())
+    status, _, err = cli(
+        "train",
+        "recipe=predator_prey/spmo_mo",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        "meta.num_samples=0",
+        f"hydra.run.dir={tmp_path / 'bad'}",
+    )
+    assert status == 2 and "num_samples" in err and "Traceback" not in err

@@ -36,7 +36,13 @@ def _run_trainer(meta_trainer, train, val, epochs, logger):
         progress_bar=False,
     )
     history = []
-    trainer.register_op("post_steps", lambda: history.append(dict(hook.last_stats)))
+
+    def record():
+        # what the loss module holds right after each epoch, next to what was logged
+        alpha = getattr(meta_trainer.loss_module, "alpha", None)
+        history.append({**hook.last_stats, "loss_alpha": None if alpha is None else float(alpha)})
+
+    trainer.register_op("post_steps", record)
     trainer.train()
     return trainer, hook, history
 
@@ -58,6 +64,9 @@ def test_twin_hook_inside_a_real_torchrl_trainer_logs_alpha_and_losses(tmp_path)
         assert [v for _, v in logged] == pytest.approx([h[name] for h in history])
     # The stats are the real ones: the logged alpha_mean is the policy mean of that epoch.
     assert history[0]["alpha_mean"] == pytest.approx(0.5)
+    # alpha in one place: the loss module holds the logged alpha-bar after every epoch
+    assert [h["loss_alpha"] for h in history] == pytest.approx([h["alpha_mean"] for h in history])
+    assert len({h["alpha_mean"] for h in history}) == 3  # and it moved
     # The hook checkpoints the meta-trainer's whole state.
     assert hook.state_dict()["epoch"] == 3
     assert set(hook.state_dict()) >= {"twin_params", "optimizer", "policy", "meta_optimizer"}

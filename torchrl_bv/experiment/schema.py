@@ -22,7 +22,7 @@ Examples:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 
@@ -82,6 +82,9 @@ class MetaConfig:
     optimizer: Any = field(default_factory=dict)
     entropy_coef: float = 0.0
     warmup_epochs: int = 0
+    num_samples: int = 1
+    meta_every: Optional[int] = None  # noqa: UP045 (OmegaConf reads the annotation)
+    per_agent: bool = False
 
 
 @dataclass

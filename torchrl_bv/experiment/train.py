@@ -285,7 +285,7 @@ def _optimizer_options(cfg: DictConfig) -> dict[str, OptimizerOptions]:
 def _build_components(
     cfg: DictConfig, splits: Any, optimizers: dict[str, OptimizerOptions]
 ) -> dict[str, Any]:
-    from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer
+    from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer, per_agent_names
 
     model = build("model", cfg.model)
     try:
@@ -313,13 +313,21 @@ def _build_components(
     }
     try:
         if cfg.method.meta:
+            per_agent = bool(cfg.meta.per_agent)
+            # per agent: one alpha per agent, named after the model's agents
+            ranges = {n: [0.0, 1.0] for n in per_agent_names(model)} if per_agent else {}
             trainer = TwinMetaOptimizer(
                 loss,
                 meta_objective,
-                policy=build("meta.policy", cfg.meta.policy),
+                policy=build(
+                    "meta.policy", cfg.meta.policy, **({"ranges": ranges} if ranges else {})
+                ),
                 meta_lr=optimizers["meta.optimizer"].lr,
                 entropy_coef=float(cfg.meta.entropy_coef),
                 warmup_epochs=int(cfg.meta.warmup_epochs),
+                num_samples=int(cfg.meta.num_samples),
+                meta_every=None if cfg.meta.meta_every is None else int(cfg.meta.meta_every),
+                per_agent=per_agent,
                 **common,
             )
         else:

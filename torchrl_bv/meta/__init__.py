@@ -1,6 +1,7 @@
 """Meta-optimisation of the bias-variance trade-off: meta-policy, meta-objectives, twins."""
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochLogKeys
+from torchrl_bv.meta._twins import per_agent_names
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.fixed import FixedAlphaTrainer
 from torchrl_bv.meta.objectives import (
@@ -27,4 +28,5 @@ __all__ = [
     "TwinMetaOptimizer",
     "WeightedMeanWorst",
     "nll_statistics",
+    "per_agent_names",
 ]

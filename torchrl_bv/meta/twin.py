@@ -420,6 +420,9 @@ class TwinMetaOptimizer(EpochTrainerBase):
             optimizer=self.optimizer.state_dict(),
             policy=self.policy.state_dict(),
             meta_optimizer=self.meta_optimizer.state_dict(),
+            loss_coefficients={
+                name: getattr(self.loss_module, name).detach().clone() for name in self.index
+            },
         )
         return state
 
@@ -430,4 +433,6 @@ class TwinMetaOptimizer(EpochTrainerBase):
         self.optimizer.load_state_dict(state_dict["optimizer"])
         self.policy.load_state_dict(state_dict["policy"])
         self.meta_optimizer.load_state_dict(state_dict["meta_optimizer"])
+        for name, value in state_dict.get("loss_coefficients", {}).items():
+            setattr(self.loss_module, name, value)
         self._load_base_state(state_dict)

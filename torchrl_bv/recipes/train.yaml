@@ -32,15 +32,21 @@ optimizer:                # world-model optimiser (swap it: optimizer._target_=t
   lr: 1.0e-4              # model learning rate
 
 meta:                     # meta-optimisation of alpha (only used when method.meta is true)
-  policy:                 # Beta meta-policy over alpha, concentrations from a 1x100 ReLU network
+  policy:                 # Beta meta-policy over alpha from a 1x100 ReLU network with a learned constant input
     _target_: torchrl_bv.meta.BetaMetaPolicy
     init_mean: 0.5        # initial alpha-bar = E[pi]
+    init_concentration: 4.0  # initial a + b of the Beta (Beta(2, 2) at alpha-bar 0.5)
     hidden_size: 100      # units of the hidden layer
+    parametrization: mean_concentration  # network -> (logit of the mean, concentration); concentrations = the 0.1 form
+    input_scale: 100.0    # initial constant input: sets how far one meta step moves alpha-bar (see docs/method.md)
   optimizer:              # meta-policy optimiser (always t-Adam; only lr can be changed)
     _target_: torchrl_bv.optim.TAdam
     lr: 1.0e-4            # meta learning rate
   entropy_coef: 0.0       # weight of an entropy bonus of the meta-policy (0 in the reference)
   warmup_epochs: 0        # epochs before the meta-policy starts to move
+  num_samples: 1          # sample twins per meta round, each with its own alpha ~ pi (1 in the reference)
+  meta_every: null        # mini-batches per meta round; null = one round per epoch (the reference)
+  per_agent: false        # multi-agent: one alpha, meta-objective value and winner per agent (false: one shared alpha)
 
 train:
   epochs: 200             # passes over the training split
