@@ -1,11 +1,13 @@
 # @package _global_
 # The README's first run: the reference recipe and the full default dataset (collected on
 # first use), but 20 epochs instead of 200, so it finishes in a few minutes on a laptop.
-# The meta-policy takes one step per epoch: at the reference meta lr (1e-4) 20 steps leave
-# alpha-bar at its initial 0.5, so this profile uses 1e-2 to show alpha move. Not the study's
-# numbers: the study is `profile=reference` (the default).
+# The meta-policy takes one step per epoch, and t-Adam's first steps are damped (its
+# Student-t weight treats the first gradients as outliers): at the reference meta lr (1e-4)
+# alpha-bar barely leaves 0.5 in 20 steps, so this profile uses 1e-3 to show it move
+# (0.50 -> 0.60 in 20 epochs, measured). Not the study's numbers: the study is
+# `profile=reference` (the default).
 train:
   epochs: 20              # passes over the training split
 meta:
   optimizer:
-    lr: 1.0e-2            # meta-policy learning rate (reference: 1e-4)
+    lr: 1.0e-3            # meta-policy learning rate (reference: 1e-4)
