@@ -10,4 +10,4 @@ loss:
 meta:
   policy:
     ranges:               # the meta-policy's hyperparameters, each a coefficient of the loss
-      q: [0.0, 1.0]
+      q: [0.0, 1.0]       # with meta.per_agent=true: one q per agent instead
