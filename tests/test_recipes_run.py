@@ -128,27 +128,29 @@ def test_per_agent_k_samples_and_rounds_through_the_cli(cli, tmp_path, datasets)
 
 
 @pytest.mark.parametrize(
-    "env,method,names",
+    "env,method,names,extra",
     [
-        ("lunar_lander", "cvar", None),
-        ("lunar_lander", "cvar_mo", ["q"]),
-        ("predator_prey", "cvar_mo", ["q"]),
-        ("lunar_lander", "cvar_idmo_mo", ["alpha", "q"]),
-        ("predator_prey", "cvar_mo", ["q_adversary_0", "q_agent_0"]),  # meta.per_agent=true
+        ("lunar_lander", "cvar", None, ()),
+        ("lunar_lander", "cvar_mo", ["q"], ()),
+        ("predator_prey", "cvar_mo", ["q"], ()),
+        ("lunar_lander", "cvar_idmo_mo", ["alpha", "q"], ()),
+        # without meta.policy.ranges the policy takes the loss's own coefficient
+        ("lunar_lander", "cvar_mo", ["q"], ("~meta.policy.ranges",)),
+        # per agent: one q per agent, replacing the recipe's single q
+        ("predator_prey", "cvar_mo", ["q_adversary_0", "q_agent_0"], ("meta.per_agent=true",)),
     ],
 )
 def test_cvar_recipes_train_with_a_fixed_or_meta_optimised_level(
-    cli, tmp_path, datasets, env, method, names
+    cli, tmp_path, datasets, env, method, names, extra
 ):
     run_dir = tmp_path / "run"
-    per_agent = names is not None and names[0].startswith("q_")
     status, _, err = cli(
         "train",
         f"recipe={env}/{method}",
         "profile=smoke",
         f"dataset.path={datasets[env]}",
         f"hydra.run.dir={run_dir}",
-        *(["meta.per_agent=true"] if per_agent else []),
+        *extra,
     )
     assert status == 0, err
     scalars = _scalars(run_dir)
@@ -159,6 +161,7 @@ def test_cvar_recipes_train_with_a_fixed_or_meta_optimised_level(
         for name in names:
             assert sorted(scalars[f"{name}_sample"]) == [0, 1], name
             assert all(0.0 < v < 1.0 for v in scalars[f"{name}_sample"].values()), name
-        assert "alpha_sample" in scalars if "alpha" in names else "alpha_sample" not in scalars
+        assert ("alpha_sample" in scalars) == ("alpha" in names)
+        assert ("q_sample" in scalars) == ("q" in names)  # per agent replaces the single q
     results = json.loads((run_dir / "results.json").read_text())
     assert all(math.isfinite(results["test"][k]) for k in TEST_KEYS)
