@@ -23,8 +23,9 @@ __all__ = ["LOG_KEYS", "EpochLogKeys"]
 class EpochLogKeys:
     """Names of the per-epoch statistics (logger scalars, step = epoch).
 
-    Hyperparameters are logged as ``f"{name}_mean"`` / ``f"{name}_sample"`` for every name of
-    the meta-policy (``alpha_mean``, ``alpha_sample`` for the default policy).
+    Hyperparameters are logged as ``f"{name}_mean"`` / ``f"{name}_sample"`` /
+    ``f"{name}_concentration"`` for every name of the meta-policy (``alpha_mean``,
+    ``alpha_sample``, ``alpha_concentration`` for the default policy).
 
     Attributes:
         epoch: index of the finished epoch (0-based).
@@ -69,6 +70,14 @@ class EpochLogKeys:
     def sample(name: str) -> str:
         """Log name of a hyperparameter's sampled value, e.g. ``"alpha_sample"``."""
         return f"{name}_sample"
+
+    @staticmethod
+    def concentration(name: str) -> str:
+        """Log name of the policy's total concentration ``a + b`` for a hyperparameter.
+
+        How narrowly the policy explores: the spread of its draws shrinks as it grows.
+        """
+        return f"{name}_concentration"
 
 
 LOG_KEYS = EpochLogKeys()

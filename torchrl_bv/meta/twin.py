@@ -116,7 +116,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         >>> twins = TwinMetaOptimizer(loss, WeightedMeanWorst(0.5), lr=1e-3, num_samples=2)
         >>> stats = twins.train_epoch(train, val)
         >>> sorted(k for k in stats if k.startswith("alpha"))
-        ['alpha_mean', 'alpha_sample']
+        ['alpha_concentration', 'alpha_mean', 'alpha_sample']
         >>> stats["winner_sample"] in (0.0, 1.0)
         True
         >>> float(loss.alpha) == stats["alpha_mean"]  # the loss holds the alpha in use
@@ -381,9 +381,12 @@ class TwinMetaOptimizer(EpochTrainerBase):
         kept_meta = meta.gather(0, winner[None]).squeeze(0)
 
         stats = {}
+        with torch.no_grad():
+            concentration = torch.stack(self.policy.concentrations()).sum(0)
         for i, name in enumerate(self.policy.names):
             stats[LOG_KEYS.mean(name)] = float(last["hyper_mean"][i])
             stats[LOG_KEYS.sample(name)] = float(last["hyper_sample"][i])
+            stats[LOG_KEYS.concentration(name)] = float(concentration[i])
         alphas = [i for i, n in enumerate(self.policy.names) if n.startswith("alpha")]
         if "alpha" not in self.policy.names and alphas:  # per group / agent: their mean too
             stats[LOG_KEYS.mean("alpha")] = float(last["hyper_mean"][alphas].mean())

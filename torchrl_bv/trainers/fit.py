@@ -148,7 +148,7 @@ def fit(
         >>> [h["epoch"] for h in history]
         [0.0, 1.0]
         >>> sorted(p.name for p in scalars_dir(f"{run}/logs").glob("alpha*.csv"))
-        ['alpha_mean.csv', 'alpha_sample.csv']
+        ['alpha_concentration.csv', 'alpha_mean.csv', 'alpha_sample.csv']
     """
     _check_positive("epochs", epochs)
     _check_positive("checkpoint_every", checkpoint_every)
