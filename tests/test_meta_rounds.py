@@ -89,7 +89,8 @@ def test_meta_rounds_every_n_batches_step_the_policy_each_round():
         torch.testing.assert_close(leaf[0], leaf[1], rtol=0, atol=0)
 
 
-def test_per_agent_decisions_equal_per_agent_replays():
+@pytest.mark.parametrize("vectorize", ["auto", "vmap"])
+def test_per_agent_decisions_equal_per_agent_replays(vectorize):
     """Each agent keeps the twin that is best *for it*, with its own optimiser state."""
     train, val = _multi(160, 0), _multi(48, 1)
     meta = WeightedMeanWorst(0.5)
@@ -98,7 +99,13 @@ def test_per_agent_decisions_equal_per_agent_replays():
     assert names == ["alpha_adversary_0", "alpha_adversary_1"]
     reference = [copy.deepcopy(model), copy.deepcopy(model)]
     twins = TwinMetaOptimizer(
-        IDMOLoss(model), meta, lr=3e-3, batch_size=32, meta_lr=0.0, per_agent=True
+        IDMOLoss(model),
+        meta,
+        lr=3e-3,
+        batch_size=32,
+        meta_lr=0.0,
+        per_agent=True,
+        vectorize=vectorize,
     )
     assert twins.policy.names == names
     refs = [PerAgentRefTAdam(m, lr=3e-3) for m in reference]
