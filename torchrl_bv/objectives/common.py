@@ -256,7 +256,7 @@ class NLLLossBase:
         keys = list(getattr(model, "in_keys", []))
         for sub in subs:
             keys += [sub.tensor_keys.next_observation, sub.tensor_keys.mask]
-        keys += [k for k in self._loss_mask_keys()]
+        keys += list(self._loss_mask_keys())
         self.in_keys = list(dict.fromkeys(keys))
 
     def set_keys(self, **kwargs: NestedKey | None) -> None:
