@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -53,7 +54,13 @@ Run `{PROG} COMMAND --help` for the options of a command (Hydra's help for
 collect/train/sweep: config groups and their choices).
 """
 ENV_CHOICES = ("lunar_lander", "predator_prey")
-USER_ERROR_STATUS = 2
+USER_ERROR_STATUS = 2  # a user error (one line on stderr); 3: a run diverged (RunDivergedError)
+_INTERRUPTED = {  # what Ctrl-C leaves behind, per command
+    "train": "finished epochs are checkpointed, continue with resume=true",
+    "sweep": "finished runs and epochs are kept, run the same sweep again to continue",
+    "collect": "no dataset was written (it is written whole at the end), run it again",
+    "report": "the report was not completed, run it again",
+}
 
 
 def _user_error_types() -> tuple[type[BaseException], ...]:
@@ -62,14 +69,16 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     from omegaconf.errors import OmegaConfBaseException
 
     from torchrl_bv.experiment.errors import ExperimentError
+    from torchrl_bv.files import LockHeldError
 
     # OSError: a path the user named cannot be created or read (permissions, a file in
-    # the way, a missing parent); HYDRA_FULL_ERROR=1 still shows the traceback.
+    # the way, a missing parent, a full disk); HYDRA_FULL_ERROR=1 still shows the traceback.
     types: list[type[BaseException]] = [
         ExperimentError,
         HydraException,
         OmegaConfBaseException,
         OSError,
+        LockHeldError,
     ]
     with contextlib.suppress(ImportError, AttributeError):
         from torchrl_bv.data import DatasetError
@@ -105,12 +114,44 @@ _LAUNCHER_PLUGINS = {
 _NOISE = ("object_type=", "reference_type=", "Set the environment variable", "provider=")
 
 
+_NEEDS_QUOTES = re.compile(r"""[\s'"#;\\]|[^\x00-\x7f]""")
+
+
+def _parse_error_line(err: Any) -> str | None:
+    """A Hydra override that did not parse because it needs quoting: say how to quote it.
+
+    Hydra's grammar takes an unquoted value with a space in some cases and not in others
+    (``a b'c``, ``a b#c``, ``é``...); a shell that split ``key=/my data`` into two
+    arguments leaves a bare ``data``. Other parse errors keep Hydra's message.
+    """
+    override = str(getattr(err, "override", "") or "")
+    reason = " ".join(str(err).split("See https://")[0].split())
+    key, eq, value = override.partition("=")
+    if override and not eq:
+        return (
+            f"{override!r} is not a key=value override ({reason}); if it is the rest of a value "
+            "with a space, pass the whole override as one argument with the value quoted for "
+            "Hydra inside the shell's quotes, e.g. \"dataset.path='/data/my runs'\"."
+        )
+    if eq and _NEEDS_QUOTES.search(value):
+        return (
+            f"cannot parse {key}={value} ({reason}): quote a value holding spaces, quotes, "
+            "#, ;, backslashes or non-ASCII letters for Hydra, inside the shell's quotes: "
+            f"{_shell_override(key, value)}"
+        )
+    return None
+
+
 def _one_line(err: BaseException) -> str:
     """Hydra and OmegaConf messages span lines; keep their content on one line."""
-    from hydra.errors import MissingConfigException
+    from hydra.errors import MissingConfigException, OverrideParseException
 
     if isinstance(err, OSError) and err.filename and err.strerror:
         return f"{err.filename}: {err.strerror}."
+    if isinstance(err, OverrideParseException):
+        line = _parse_error_line(err)
+        if line is not None:
+            return line
     if isinstance(err, MissingConfigException) and err.missing_cfg_file:
         missing = err.missing_cfg_file
         if missing.startswith("hydra/launcher/"):
@@ -201,14 +242,22 @@ class _JobLineFilter:
 
 
 def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
+    """Runs a task; a diverged run of a sweep is logged and the sweep goes on."""
+    import logging
+
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
+
+    from torchrl_bv.experiment.errors import RunDivergedError
 
     try:
         return task(cfg)
     except _user_error_types() as err:
         if HydraConfig.get().mode == RunMode.RUN:
             raise _UserAbort(err) from err
+        if isinstance(err, RunDivergedError):
+            logging.getLogger(PROG).warning("%s", err)
+            return None
         raise
 
 
@@ -282,9 +331,57 @@ def has_module(name: str) -> bool:
         return False
 
 
+def hydra_quote(value: str, quote: str = "'") -> str:
+    r"""``value`` as a quoted Hydra override value (any character allowed inside).
+
+    Hydra escapes only the quote and the backslashes before a quote or at the end.
+
+    Examples:
+        >>> hydra_quote("runs/ll/seed=3,profile=smoke")
+        "'runs/ll/seed=3,profile=smoke'"
+        >>> print(hydra_quote("it's\\"))
+        'it\'s\\'
+        >>> print(hydra_quote("/my data", '"'))
+        "/my data"
+    """
+    pattern = "(\\\\*)(" + re.escape(quote) + "|\\Z)"
+    body = re.sub(pattern, lambda m: m.group(1) * 2 + ("\\" + quote if m.group(2) else ""), value)
+    return f"{quote}{body}{quote}"
+
+
+def _shell_override(key: str, value: str) -> str:
+    r"""``key=value`` quoted for Hydra and then for a POSIX shell, as a user would type it.
+
+    Examples:
+        >>> print(_shell_override("dataset.path", "/my data"))
+        'dataset.path="/my data"'
+        >>> print(_shell_override("dataset.path", "/bob's data"))
+        "dataset.path='/bob\'s data'"
+    """
+    import shlex
+
+    if "'" not in value:
+        return f"'{key}={hydra_quote(value, chr(34))}'"
+    override = f"{key}={hydra_quote(value)}"
+    if not re.search(r'[$`"\\!]', override.replace("\\'", "")):
+        return f'"{override}"'
+    return shlex.quote(override)
+
+
+def _is_run_dir_argument(arg: str) -> bool:
+    """``train``'s first argument names a run directory rather than an override.
+
+    Auto-named run directories contain ``=`` (``runs/lunar_lander/mean/profile=smoke``), so
+    an existing directory wins; a word without ``=`` is a (mistyped) directory too.
+    """
+    if arg.startswith("-"):
+        return False
+    return "=" not in arg or Path(arg).is_dir()
+
+
 def _train_args(args: list[str]) -> list[str]:
     """``train RUN_DIR [overrides]``: re-run that directory's overrides with ``resume=true``."""
-    if not args or "=" in args[0] or args[0].startswith("-"):
+    if not args or not _is_run_dir_argument(args[0]):
         return args
     from omegaconf import OmegaConf
 
@@ -297,9 +394,20 @@ def _train_args(args: list[str]) -> list[str]:
             f"{run_dir}: not a torchrl-bv run directory (no .hydra/overrides.yaml); "
             "arguments of `train` are key=value overrides or a run directory."
         )
-    saved = [str(o) for o in OmegaConf.load(overrides_file)]
+    try:
+        saved = [str(o) for o in OmegaConf.load(overrides_file)]
+    except Exception as err:  # YAML errors of every kind, or not a list
+        reason = " ".join(str(err).split())
+        raise RunDirectoryError(
+            f"{overrides_file}: not a readable list of overrides ({reason})."
+        ) from None
     saved = [o for o in saved if not o.split("=", 1)[0].lstrip("+~").startswith("resume")]
-    return [*saved, "resume=true", f"hydra.run.dir={run_dir.resolve()}", *args[1:]]
+    return [
+        *saved,
+        "resume=true",
+        f"hydra.run.dir={hydra_quote(str(run_dir.resolve()))}",
+        *args[1:],
+    ]
 
 
 def _sweep_args(args: list[str]) -> list[str]:
@@ -433,18 +541,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise abort.error from None
         where = f"{abort.job}: " if abort.job else ""
         print(f"{PROG} {argv[0]}: error: {where}{_one_line(abort.error)}", file=sys.stderr)
-        return USER_ERROR_STATUS
+        return getattr(abort.error, "exit_status", USER_ERROR_STATUS)
     except user_errors as err:
         if debug:
             raise
         print(f"{PROG} {argv[0]}: error: {_one_line(err)}", file=sys.stderr)
-        return USER_ERROR_STATUS
+        return getattr(err, "exit_status", USER_ERROR_STATUS)
     except KeyboardInterrupt:
-        print(
-            f"{PROG} {argv[0]}: interrupted; finished epochs are checkpointed, "
-            "continue with resume=true",
-            file=sys.stderr,
-        )
+        print(f"{PROG} {argv[0]}: interrupted; {_INTERRUPTED[argv[0]]}", file=sys.stderr)
         return 130
     except SystemExit as exc:  # argparse and Hydra's own flag errors
         return exc.code if isinstance(exc.code, int) else USER_ERROR_STATUS

@@ -36,6 +36,7 @@ Examples:
 from __future__ import annotations
 
 import dataclasses
+import glob
 import hashlib
 import json
 import os
@@ -67,6 +68,7 @@ from torchrl_bv.data.schema import EnvSchema, FieldSpec, get_schema
 __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "MAX_ABS_VALUE",
     "METADATA_FILE",
     "TENSORS_DIR",
     "DatasetMetadata",
@@ -75,6 +77,7 @@ __all__ = [
     "content_checksum",
     "load_dataset",
     "package_versions",
+    "remove_partial_writes",
     "save_dataset",
     "validate_transitions",
 ]
@@ -82,6 +85,11 @@ __all__ = [
 FORMAT_NAME = "torchrl_bv.dataset"
 FORMAT_VERSION = 1
 METADATA_FILE = "metadata.json"
+# Largest magnitude a float entry may have. No simulator state or action comes near it, and
+# float32 arithmetic on such values overflows: squares beyond ~1.8e19 are inf, so the
+# variance of a normaliser or a squared residual would be inf/NaN (a finite 3e38 outlier
+# gave a NaN scale). A value this large is a corrupt entry, refused with its key and index.
+MAX_ABS_VALUE = 1e18
 TENSORS_DIR = "tensors"
 _VERSIONED_PACKAGES = (
     "torchrl_bv",
@@ -104,6 +112,23 @@ def package_versions() -> dict[str, str]:
         except importlib_metadata.PackageNotFoundError:
             versions[name] = "missing"
     return versions
+
+
+_TYPE_NAMES = {"str": "a string", "int": "an integer", "dict": "a JSON object"}
+
+
+def _base_type(annotation: str) -> str:
+    return annotation.split("[", 1)[0].split("|", 1)[0].strip()
+
+
+def _has_type(value: Any, annotation: str) -> bool:
+    """Whether a JSON value fits a :class:`DatasetMetadata` field annotation (as a string)."""
+    if value is None:
+        return "None" in annotation
+    base = _base_type(annotation)
+    if base == "int":
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, {"str": str, "dict": dict}[base])
 
 
 @dataclass
@@ -165,7 +190,8 @@ class DatasetMetadata:
         """Parse ``metadata.json`` text.
 
         Raises:
-            DatasetMetadataError: invalid JSON, missing or unknown fields, other format.
+            DatasetMetadataError: invalid JSON, missing or unknown fields, a field of the
+                wrong type (``seed: "zero"``), other format.
         """
         where = path if path is None else Path(path) / METADATA_FILE
         try:
@@ -191,6 +217,13 @@ class DatasetMetadata:
             raise DatasetMetadataError(
                 where, f"missing fields {missing} / unknown fields {unknown}"
             )
+        for f in dataclasses.fields(cls):
+            if f.name in raw and not _has_type(raw[f.name], str(f.type)):
+                raise DatasetMetadataError(
+                    where,
+                    f"{f.name}: expected {_TYPE_NAMES[_base_type(str(f.type))]}"
+                    f"{' or null' if 'None' in str(f.type) else ''}, got {raw[f.name]!r}",
+                )
         try:
             return cls(**raw)
         except DatasetError as err:
@@ -302,7 +335,8 @@ def validate_transitions(
 
     Raises:
         DatasetSchemaError: batch size, a missing/unexpected key, a shape or a dtype is wrong.
-        DatasetValueError: a float tensor holds NaN or inf (count and first row named).
+        DatasetValueError: a float tensor holds NaN, inf or a value beyond
+            :data:`MAX_ABS_VALUE` (count and first row named).
 
     Examples:
         >>> import torch
@@ -339,6 +373,17 @@ def validate_transitions(
             raise DatasetValueError(
                 path, f"{name!r} holds {count} NaN/inf value(s), first at index {first}"
             )
+        if tensor.is_floating_point() and n:
+            huge = tensor.reshape(n, -1).abs() > MAX_ABS_VALUE
+            if huge.any():
+                first = int(huge.any(-1).nonzero()[0, 0])
+                raise DatasetValueError(
+                    path,
+                    f"{name!r} holds {int(huge.sum())} value(s) beyond +-{MAX_ABS_VALUE:.0e} "
+                    f"(largest magnitude {float(tensor.abs().max()):.3g}), first at index "
+                    f"{first}: not a recorded state (a corrupt entry?), and float32 "
+                    "statistics of it overflow",
+                )
 
 
 def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> Path:
@@ -365,6 +410,45 @@ def check_writable(path: str | os.PathLike, *, overwrite: bool = False) -> Path:
                 "refusing to replace it",
             )
     return path
+
+
+_PARTIAL = ".partial-"
+_REPLACED = ".replaced-"
+
+
+def remove_partial_writes(path: str | os.PathLike) -> list[Path]:
+    """Cleans up after a :func:`save_dataset` of ``path`` that was killed (``SIGKILL``).
+
+    Removes the hidden ``.NAME.partial-*`` directories it was writing. A killed
+    ``overwrite`` may also have left the previous dataset as ``.NAME.replaced-*``: it is
+    removed when ``path`` exists, and renamed back to ``path`` when the kill came between
+    the two renames (so the old dataset is not lost). Call it only while holding the
+    dataset's lock, so that no live writer's directory is taken for a leftover.
+
+    Returns:
+        The removed (or restored) leftovers.
+
+    Examples:
+        >>> import pathlib, tempfile
+        >>> root = pathlib.Path(tempfile.mkdtemp())
+        >>> (root / ".ds.partial-0123abcd").mkdir()
+        >>> [p.name for p in remove_partial_writes(root / "ds")], list(root.iterdir())
+        (['.ds.partial-0123abcd'], [])
+    """
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    found = []
+    for marker in (_PARTIAL, _REPLACED):
+        found += sorted(path.parent.glob(f".{glob.escape(path.name)}{marker}*"))
+    for leftover in found:
+        if _REPLACED in leftover.name and not path.exists() and leftover.is_dir():
+            os.rename(leftover, path)  # the kill came between the renames: restore
+        elif leftover.is_dir() and not leftover.is_symlink():
+            shutil.rmtree(leftover, ignore_errors=True)
+        else:
+            leftover.unlink(missing_ok=True)
+    return found
 
 
 def _count_episodes(data: TensorDictBase) -> int:
@@ -396,24 +480,26 @@ def save_dataset(
 
     Raises:
         DatasetExistsError: ``path`` exists and ``overwrite`` is false.
-        DatasetSchemaError, DatasetValueError: ``data`` does not fit the schema.
+        DatasetSchemaError, DatasetValueError: ``data`` does not fit the schema, or is empty.
     """
     path = check_writable(path, overwrite=overwrite)
     fields = metadata.schema.fields(metadata.env_kwargs)
     validate_transitions(data, fields, path=path)
+    if data.shape[0] == 0:
+        raise DatasetValueError(path, "no transitions to save (an empty dataset is of no use)")
     metadata.size = data.shape[0]
     metadata.num_episodes = _count_episodes(data)
     metadata.versions = package_versions()
     metadata.checksum = content_checksum(data)
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:12]}"
+    tmp = path.parent / f".{path.name}{_PARTIAL}{uuid.uuid4().hex[:12]}"
     try:
         tmp.mkdir()
         data.memmap(prefix=tmp / TENSORS_DIR, num_threads=0)
         (tmp / METADATA_FILE).write_text(metadata.to_json())
         if path.exists():
-            trash = path.parent / f".{path.name}.replaced-{uuid.uuid4().hex[:12]}"
+            trash = path.parent / f".{path.name}{_REPLACED}{uuid.uuid4().hex[:12]}"
             os.rename(path, trash)
             os.rename(tmp, path)
             shutil.rmtree(trash, ignore_errors=True)
@@ -476,7 +562,8 @@ def load_dataset(
         DatasetEnvMismatchError: the dataset comes from another environment, or from the
             same one built with other arguments than ``env_kwargs``.
         DatasetSchemaError: a tensor has the wrong shape or dtype, or keys differ.
-        DatasetValueError: NaN or inf values (count and first index in the message).
+        DatasetValueError: the dataset is empty, or holds NaN, inf or absurdly large values
+            (count and first index in the message).
         DatasetChecksumError: the tensors changed since they were written.
     """
     path = Path(path)
@@ -496,6 +583,11 @@ def load_dataset(
             )
     if env_kwargs is not None:
         _check_env_kwargs(path, metadata, env_kwargs)
+    if metadata.size == 0:
+        raise DatasetValueError(
+            path,
+            "holds no transitions (size 0 in metadata.json): an empty dataset; collect it again",
+        )
     fields = metadata.schema.fields(metadata.env_kwargs)
     tensors = path / TENSORS_DIR
     if not (tensors / "meta.json").is_file():

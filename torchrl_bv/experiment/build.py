@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_bv.experiment.errors import ConfigError
 
-__all__ = ["ENVS", "build", "check_horizon", "validate_config"]
+__all__ = ["ENVS", "SEED_MAX", "build", "check_horizon", "check_splits", "validate_config"]
 
 ENVS = ("lunar_lander", "predator_prey")
 SPLITS = ("episode", "transition")
@@ -36,6 +36,35 @@ def _int_at_least(cfg: DictConfig, key: str, low: int) -> None:
     value = OmegaConf.select(cfg, key)
     if not _is_int(value) or value < low:
         raise ConfigError(f"{key}: expected an integer >= {low}, got {value!r}.")
+
+
+# torch.manual_seed takes [-2**63, 2**64); gymnasium refuses negative seeds.
+SEED_MAX = 2**64 - 1
+SEED_KEYS = ("seed", "split.seed", "dataset.seed")
+
+
+def _check_seeds(cfg: DictConfig) -> None:
+    for key in SEED_KEYS:
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None and (not _is_int(value) or not 0 <= value <= SEED_MAX):
+            raise ConfigError(
+                f"{key}: expected an integer in [0, 2**64 - 1] (the seeds torch and gymnasium "
+                f"accept), got {value!r}."
+            )
+
+
+def _check_fractions(cfg: DictConfig) -> None:
+    fractions = list(cfg.split.fractions)
+    if (
+        len(fractions) != 3
+        or not all(_is_real(f) and 0.0 < float(f) <= 1.0 for f in fractions)
+        or abs(sum(float(f) for f in fractions) - 1.0) > 1e-6
+    ):
+        raise ConfigError(
+            "split.fractions: expected 3 shares (train, validation, test), each > 0 and "
+            f"together 1: the model trains, is meta-optimised and is tested on them, got "
+            f"{fractions}."
+        )
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -67,6 +96,9 @@ def validate_config(cfg: DictConfig) -> None:
         _int_at_least(cfg, "meta_objective.num_sequences", 1)
     if "split" in cfg and cfg.split.by not in SPLITS:
         raise ConfigError(f"split.by: expected one of {', '.join(SPLITS)}, got {cfg.split.by!r}.")
+    if "split" in cfg:
+        _check_fractions(cfg)
+    _check_seeds(cfg)
     if "train" in cfg:
         for key in ("train.epochs", "train.batch_size", "train.checkpoint_every"):
             _int_at_least(cfg, key, 1)
@@ -79,6 +111,17 @@ def validate_config(cfg: DictConfig) -> None:
                 )
     if "dataset" in cfg:
         _int_at_least(cfg, "dataset.size", 1)
+
+
+def check_splits(cfg: DictConfig, splits: Any) -> None:
+    """Every split holds transitions (a tiny share of a small dataset may round to none)."""
+    for name, part in zip(("train", "validation", "test"), splits):
+        if len(part) == 0:
+            raise ConfigError(
+                f"split.fractions={list(cfg.split.fractions)}: the {name} split of this "
+                f"dataset is empty (split.by={cfg.split.by}); give it a larger share or use "
+                "a larger dataset."
+            )
 
 
 def check_horizon(cfg: DictConfig, validation: Any) -> None:

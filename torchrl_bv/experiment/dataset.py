@@ -14,8 +14,9 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_bv.experiment.errors import ConfigError
+from torchrl_bv.files import exclusive_lock
 
-__all__ = ["collect_dataset", "dataset_path", "prepare_dataset"]
+__all__ = ["collect_dataset", "dataset_lock", "dataset_path", "prepare_dataset"]
 
 log = logging.getLogger(__name__)
 
@@ -72,20 +73,29 @@ def env_arguments(cfg: DictConfig) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    """An exclusive lock next to ``path`` so parallel runs of a sweep collect it only once."""
+def dataset_lock(path: Path, *, wait: bool) -> Iterator[None]:
+    """Holds the lock of the dataset ``path`` (``.NAME.lock`` beside it) to write it.
+
+    ``collect`` takes it without waiting (a second collection of the same dataset is refused
+    with one line naming the first); ``train`` collecting into the cache waits for it, so
+    the parallel runs of a sweep collect a missing dataset once. Leftovers of a killed
+    writer are removed once the lock is held. Reading a finished dataset needs no lock
+    (it appears by an atomic rename), so a read-only dataset can be used.
+
+    Raises:
+        LockHeldError: another process writes this dataset and ``wait`` is false.
+    """
+    from torchrl_bv.data.storage import remove_partial_writes
+
+    def waiting(holder: str) -> None:
+        log.info("dataset %s is being written by %s: waiting for it", path, holder)
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-    except ImportError:  # Windows: no lock, the atomic rename still protects the data
+    lock_file = path.parent / f".{path.name}.lock"
+    with exclusive_lock(lock_file, what=f"dataset {path}", wait=wait, on_wait=waiting):
+        for leftover in remove_partial_writes(path):
+            log.info("removed %s, left by an interrupted write", leftover)
         yield
-        return
-    with open(path.parent / f".{path.name}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def collect_dataset(
@@ -141,6 +151,9 @@ def collect_dataset(
 def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
     """Loads the run's dataset, collecting it first when absent; checks its environment.
 
+    Only a collection takes the dataset's lock (:func:`dataset_lock`, waiting for another
+    process collecting it); an existing dataset is read without writing anything.
+
     Examples:
         >>> import tempfile
         >>> from omegaconf import OmegaConf
@@ -165,8 +178,10 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
             f"`torchrl-bv collect {cfg.env} out={cfg.dataset.path}`, or leave dataset.path "
             "unset to collect into the cache."
         )
-    with _locked(path):
-        if not path.exists():
+    if not path.exists():
+        with dataset_lock(path, wait=True):
+            if path.exists():  # collected by the process we waited for
+                return load_dataset(path, env_name=cfg.env)
             log.info(
                 "dataset %s absent: collecting %d transitions of %s",
                 path,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "ExperimentError", "RunDirectoryError"]
+__all__ = ["ConfigError", "ExperimentError", "RunDirectoryError", "RunDivergedError"]
 
 
 class ExperimentError(Exception):
@@ -23,3 +23,15 @@ class ConfigError(ExperimentError, ValueError):
 
 class RunDirectoryError(ExperimentError):
     """A run or sweep directory cannot be used as asked (finished, foreign, unreadable)."""
+
+
+class RunDivergedError(ExperimentError):
+    """Training diverged: the run finished, but its model is worse than knowing nothing.
+
+    ``results.json`` is written (with ``divergence.diverged: true``) before this is raised;
+    the CLI prints the message on one line and exits with status :attr:`exit_status` (3),
+    so scripts can tell a diverged run (3) from a user error (2) and a success (0). In a
+    sweep it is only logged, and the other runs go on.
+    """
+
+    exit_status = 3

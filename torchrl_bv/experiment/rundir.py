@@ -1,4 +1,4 @@
-"""Layout of a run directory, atomic writes and the run-name resolver of the recipes.
+"""Layout of a run directory, its lock, and the run-name resolver of the recipes.
 
 A run directory holds::
 
@@ -7,6 +7,12 @@ A run directory holds::
     logs/                torchrl CSVLogger scalars, one CSV per metric (step = epoch)
     checkpoints/         training state of the last completed epoch(s)
     results.json         test-split metrics, written last: its presence marks a finished run
+    .lock                held (``flock``) by the process training here, naming it
+
+Only the holder of :meth:`RunDirectory.lock` writes to a run directory, so two ``train``
+commands (or a ``resume=true`` while the run is still going) cannot interleave their logs;
+temporary files a killed holder left are removed by the next one
+(:meth:`RunDirectory.remove_leftovers`).
 
 Examples:
     >>> import tempfile
@@ -20,49 +26,27 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import re
-import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 from torchrl_bv.experiment.errors import RunDirectoryError
+from torchrl_bv.files import atomic_write_text, exclusive_lock, remove_temp_files
 
-__all__ = ["RunDirectory", "atomic_write_text", "register_resolvers", "run_name"]
+__all__ = ["RunDirectory", "register_resolvers", "run_name"]
 
 CONFIG_FILE = "config.yaml"
 RESULTS_FILE = "results.json"
 LOGS_DIR = "logs"
 CHECKPOINTS_DIR = "checkpoints"
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Writes ``text`` to ``path`` through a temporary file and a rename (never half-written).
-
-    Examples:
-        >>> import tempfile, pathlib
-        >>> p = pathlib.Path(tempfile.mkdtemp()) / "a.txt"
-        >>> atomic_write_text(p, "hello")
-        >>> p.read_text()
-        'hello'
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+LOCK_FILE = ".lock"
 
 
 def run_name(override_dirname: str) -> str:
@@ -88,7 +72,7 @@ def register_resolvers() -> None:
 
     Examples:
         >>> register_resolvers()
-        >>> from omegaconf import OmegaConf
+        >>> from omegaconf import DictConfig, OmegaConf
         >>> OmegaConf.create({"d": "${bv_run_name:''}"}).d
         'default'
     """
@@ -146,6 +130,26 @@ class RunDirectory:
             and any(self.checkpoint_dir.iterdir())
         )
 
+    @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Holds the run directory's exclusive lock (created with the directory if needed).
+
+        Raises:
+            LockHeldError: another live process trains in this directory (the message
+                names its pid, host and start time).
+        """
+        self.path.mkdir(parents=True, exist_ok=True)
+        with exclusive_lock(self.path / LOCK_FILE, what=f"run directory {self.path}"):
+            yield
+
+    def remove_leftovers(self) -> list[Path]:
+        """Removes the temporary files of writes a killed run did not finish.
+
+        Call it while holding :meth:`lock`. Returns the removed paths.
+        """
+        folders = [self.path, self.checkpoint_dir, *self.logs_dir.glob("*/scalars")]
+        return [p for folder in folders for p in remove_temp_files(folder)]
+
     def write_config(self, cfg: Any) -> None:
         """Saves the resolved configuration (a DictConfig or a plain dict)."""
         atomic_write_text(self.config_path, OmegaConf.to_yaml(cfg, resolve=True))
@@ -153,11 +157,23 @@ class RunDirectory:
     def read_config(self) -> Any:
         """Loads the saved resolved configuration as a DictConfig."""
         try:
-            return OmegaConf.load(self.config_path)
+            cfg = OmegaConf.load(self.config_path)
         except FileNotFoundError:
             raise RunDirectoryError(
                 f"{self.path}: not a torchrl-bv run directory (no {CONFIG_FILE})."
             ) from None
+        except Exception as err:  # the YAML parser's errors of every kind
+            reason = " ".join(str(err).split())
+            raise RunDirectoryError(
+                f"{self.config_path}: not readable YAML ({reason}); restore it or start the "
+                "run afresh in another directory."
+            ) from None
+        if not isinstance(cfg, DictConfig):
+            raise RunDirectoryError(
+                f"{self.config_path}: expected a mapping of the run's settings, got "
+                f"{type(cfg).__name__}; restore it or start the run afresh in another directory."
+            )
+        return cfg
 
     def write_results(self, results: dict[str, Any]) -> None:
         """Writes ``results.json`` atomically; refuses non-finite numbers."""

@@ -2,13 +2,18 @@
 
 Order of work (so that nothing half-done looks finished):
 
+0. the run directory's lock is taken for the whole run (a second process is refused);
+   temporary files of a killed earlier holder are removed;
 1. checks of the configuration and of the run directory (finished? resumable?);
 2. the dataset: loaded from the cache or ``dataset.path``, collected first when absent;
 3. the episode split and the check that the open-loop horizon fits the validation split;
 4. the components, each built from its ``_target_`` node;
 5. ``config.yaml`` (the resolved configuration) is written: the run has started;
 6. training with :func:`torchrl_bv.trainers.fit` (CSV logs, checkpoints, resume);
-7. evaluation of the final model on the test split, written last as ``results.json``.
+7. evaluation of the final model on the test split, written last as ``results.json``,
+   with the verdict of :func:`~torchrl_bv.experiment.divergence.check_divergence`; a
+   diverged run raises :class:`~torchrl_bv.experiment.errors.RunDivergedError` (exit
+   status 3) after ``results.json`` is written, or only logs it in a sweep.
 
 A failure in steps 1-4 of a fresh run removes the run directory Hydra created, so a
 broken command leaves nothing behind.
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+import math
 import shutil
 import time
 from pathlib import Path
@@ -26,9 +32,10 @@ from typing import Any, NamedTuple
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_bv.experiment.build import build, check_horizon, validate_config
+from torchrl_bv.experiment.build import build, check_horizon, check_splits, validate_config
+from torchrl_bv.experiment.divergence import check_divergence, report_divergence
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
-from torchrl_bv.experiment.rundir import RunDirectory
+from torchrl_bv.experiment.rundir import LOCK_FILE, RunDirectory
 from torchrl_bv.optim import TAdam
 
 __all__ = ["train_task", "IGNORED_ON_RESUME"]
@@ -48,7 +55,7 @@ def _output_dir() -> Path:
 
 
 def _only_hydra_files(path: Path) -> bool:
-    return all(p.name == ".hydra" or p.suffix == ".log" for p in path.iterdir())
+    return all(p.name in (".hydra", LOCK_FILE) or p.suffix == ".log" for p in path.iterdir())
 
 
 def _remove_empty_parents(path: Path) -> None:
@@ -137,17 +144,29 @@ def train_task(cfg: DictConfig) -> dict[str, Any]:
 
 def _train(cfg: DictConfig) -> dict[str, Any]:
     run_dir = RunDirectory(_output_dir())
+    # Held for the whole run; refused (before anything is touched or cleaned up) while
+    # another process trains here.
+    with run_dir.lock():
+        return _train_locked(cfg, run_dir)
+
+
+def _train_locked(cfg: DictConfig, run_dir: RunDirectory) -> dict[str, Any]:
     fresh = not run_dir.has_started() and not run_dir.is_finished()
+    for leftover in run_dir.remove_leftovers():
+        log.info("removed %s, left by an interrupted write", leftover)
     try:
         validate_config(cfg)
         if _check_run_dir(run_dir, cfg):
             log.info("%s: already finished, skipped", run_dir.path)
-            return run_dir.read_results()
+            results = run_dir.read_results()
+            report_divergence(run_dir, results)
+            return results
         optimizers = _optimizer_options(cfg)  # before a possibly long collection
         from torchrl_bv.experiment.dataset import prepare_dataset
 
         dataset = prepare_dataset(cfg, progress=bool(cfg.train.progress))
         splits = _split(cfg, dataset)
+        check_splits(cfg, splits)
         check_horizon(cfg, splits.validation)
         torch.manual_seed(int(cfg.seed))
         components = _build_components(cfg, splits, optimizers)
@@ -159,7 +178,7 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
     if not run_dir.config_path.is_file():
         run_dir.write_config(cfg)
     start = time.perf_counter()
-    model = _fit(cfg, run_dir, splits, components)
+    model, history = _fit(cfg, run_dir, splits, components)
     from torchrl_bv.experiment.evaluate import evaluate_test_split
 
     test = evaluate_test_split(
@@ -169,8 +188,10 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
         num_sequences=int(cfg.eval.num_sequences),
         seed=int(cfg.seed),
     )
+    divergence = check_divergence(model, splits.validation, history, test)
     results = {
-        "test": test,
+        "test": {k: v if v is None or math.isfinite(v) else None for k, v in test.items()},
+        "divergence": divergence,
         "env": cfg.env,
         "method": cfg.method.label,
         "seed": int(cfg.seed),
@@ -182,6 +203,7 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
     run_dir.write_results(results)
     log.info("%s: finished, test metrics %s", run_dir.path, test)
     print(f"results written to {run_dir.results_path}; figures: torchrl-bv report {run_dir.path}")
+    report_divergence(run_dir, results)
     return results
 
 
@@ -345,14 +367,16 @@ def _build_components(
     return {"model": model, "loss": loss, "meta_objective": meta_objective, "trainer": trainer}
 
 
-def _fit(cfg: DictConfig, run_dir: RunDirectory, splits: Any, c: dict[str, Any]) -> Any:
+def _fit(
+    cfg: DictConfig, run_dir: RunDirectory, splits: Any, c: dict[str, Any]
+) -> tuple[Any, list[dict[str, float]]]:
     from torchrl_bv.trainers import fit
 
     config = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(config, dict)
     for key in (*IGNORED_ON_RESUME, "train"):
         config.pop(key.split(".")[0], None)
-    fit(
+    history = fit(
         c["trainer"],
         splits.train,
         splits.validation,
@@ -365,4 +389,4 @@ def _fit(cfg: DictConfig, run_dir: RunDirectory, splits: Any, c: dict[str, Any])
         config=config,
         progress=bool(cfg.train.progress),
     )
-    return c["model"]
+    return c["model"], history

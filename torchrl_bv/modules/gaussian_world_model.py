@@ -381,6 +381,22 @@ class GaussianWorldModel(TensorDictModuleBase):
         """
         return self.log_prob(*self._masked_inputs(tensordict)[:3])
 
+    def marginal_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Log-likelihood per column ``[*B, M]`` under the target normaliser's Gaussian alone.
+
+        That Gaussian (per-feature mean and std of the training targets, fitted by
+        :meth:`fit_normalizer`) is the best diagonal Gaussian that ignores the state and the
+        action: a reference any trained model should beat. Raw space, like
+        :meth:`agent_log_prob`.
+        """
+        observation, _, next_observation, _ = self._masked_inputs(tensordict)
+        target = next_observation - observation if self.predict_delta else next_observation
+        norm = self.target_normalizer
+        z = norm(target)
+        per_sample = 0.5 * z.square().sum(-1, keepdim=self.n_agents is None)
+        constant = 0.5 * self.observation_dim * math.log(2.0 * math.pi)
+        return -(per_sample + norm.log_scale_sum + constant)
+
     def _masked_inputs(
         self, tensordict: TensorDictBase
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:

@@ -74,6 +74,10 @@ class MultiGroupWorldModel(TensorDictModuleBase):
         """Per-column log-likelihoods of all groups, concatenated: ``[*B, sum A_g]``."""
         return torch.cat([m.agent_log_prob(tensordict) for m in self.groups.values()], -1)
 
+    def marginal_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Every group's :meth:`GaussianWorldModel.marginal_log_prob`, concatenated."""
+        return torch.cat([m.marginal_log_prob(tensordict) for m in self.groups.values()], -1)
+
     def agent_mask(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         """Concatenated validity masks; groups without a mask count as all valid."""
         masks = [m.agent_mask(tensordict) for m in self.groups.values()]

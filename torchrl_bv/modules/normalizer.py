@@ -81,8 +81,10 @@ class Normalizer(nn.Module):
         Returns:
             ``self``.
         """
+        # float64 sums: float32 squares of values beyond ~1e19 (or sums of many beyond
+        # ~1e17) overflow, which gave an infinite or NaN scale.
         event = self.loc.ndim
-        x = x.reshape(-1, *x.shape[x.ndim - event :]).to(self.loc.dtype)
+        x = x.reshape(-1, *x.shape[x.ndim - event :]).to(torch.float64)
         if weight is None:
             weight = torch.ones(x.shape[:-1], dtype=x.dtype, device=x.device)
         else:
@@ -92,7 +94,8 @@ class Normalizer(nn.Module):
         mean = (w * x).sum(0) / total
         var = (w * (x - mean) ** 2).sum(0) / total
         std = var.sqrt()
-        return self.set_statistics(mean, torch.where(std < self.eps, torch.ones_like(std), std))
+        scale = torch.where(std < self.eps, torch.ones_like(std), std)
+        return self.set_statistics(mean.to(self.loc.dtype), scale.to(self.scale.dtype))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Normalises ``x``."""

@@ -19,7 +19,7 @@ import math
 from pathlib import Path
 
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
-from torchrl_bv.experiment.rundir import atomic_write_text
+from torchrl_bv.files import atomic_write_text
 from torchrl_bv.report.figures import alpha_curves, alpha_vs_w, box_plots, metric_bars
 from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
 from torchrl_bv.report.stats import mean_ci95

@@ -7,7 +7,6 @@ headless machine and leaves the global matplotlib backend of the caller untouche
 from __future__ import annotations
 
 import math
-import os
 import re
 from collections import defaultdict
 from collections.abc import Sequence
@@ -16,6 +15,7 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from torchrl_bv.files import atomic_write
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import Condition
 
@@ -36,13 +36,7 @@ def _slug(text: str) -> str:
 def _save(fig: Figure, path: Path) -> Path:
     """Writes the PNG under a temporary name, then renames it (never a half-written figure)."""
     FigureCanvasAgg(fig)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
 
 
 def alpha_vs_w(conditions: Sequence[Condition], out_dir: Path, last_epochs: int) -> list[Path]:

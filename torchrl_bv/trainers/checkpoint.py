@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import pickle
 import random
-import tempfile
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from torchrl_bv.files import atomic_write
 from torchrl_bv.trainers.errors import CheckpointError
 
 __all__ = [
@@ -124,32 +125,32 @@ def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> di
 def save_checkpoint(path: str | os.PathLike, payload: Mapping[str, Any]) -> Path:
     """Writes ``payload`` to ``path`` atomically (temporary file in the same folder, then rename).
 
-    A crash while writing leaves the previous checkpoint intact.
+    The checkpoint is serialised in memory first, so a failing write (disk full) is an
+    :class:`OSError` naming ``path`` with its reason. A crash or an error while writing
+    leaves the previous checkpoint intact and removes the temporary file.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"format": CHECKPOINT_FORMAT, **payload}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(data, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    buffer = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, **payload}, buffer)
+    return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def load_checkpoint(
-    path: str | os.PathLike, *, fingerprint: Mapping[str, str] | None = None
+    path: str | os.PathLike,
+    *,
+    fingerprint: Mapping[str, str] | None = None,
+    required: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Loads a checkpoint with ``torch.load(weights_only=True)`` and checks its fingerprint.
 
+    Args:
+        path: the checkpoint file.
+        fingerprint: what :func:`run_fingerprint` gives for the run that resumes.
+        required: entries the caller reads (refused with the entry's name when missing).
+
     Raises:
-        CheckpointError: the file is missing, unreadable, not a torchrl_bv checkpoint, or
-            its fingerprint differs from ``fingerprint`` (the message names the parts).
+        CheckpointError: the file is missing, unreadable, not a torchrl_bv checkpoint, lacks
+            a ``required`` entry, or its fingerprint differs from ``fingerprint`` (the message
+            names the parts).
     """
     path = Path(path)
     if not path.is_file():
@@ -164,8 +165,16 @@ def load_checkpoint(
             f"{path}: not a torchrl_bv checkpoint of format {CHECKPOINT_FORMAT} "
             f"(got format {data.get('format') if isinstance(data, dict) else None!r})"
         )
+    missing = [key for key in required if key not in data]
+    if missing:
+        raise CheckpointError(
+            f"{path}: damaged checkpoint, it lacks its {missing[0]!r} entry; delete it to "
+            "restart the run from epoch 0 (resume=true), or restore it"
+        )
     if fingerprint is not None:
         saved = data.get("fingerprint", {})
+        if not isinstance(saved, Mapping):
+            saved = {}
         differ = [k for k in fingerprint if saved.get(k) != fingerprint[k]]
         if differ:
             details = ", ".join(f"{k}: {saved.get(k)!r} != {fingerprint[k]!r}" for k in differ)

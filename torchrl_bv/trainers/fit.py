@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -14,6 +15,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
+from torchrl_bv.files import atomic_write_text
 from torchrl_bv.meta import LOG_KEYS
 from torchrl_bv.trainers.checkpoint import (
     get_rng_state,
@@ -22,10 +24,12 @@ from torchrl_bv.trainers.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_bv.trainers.errors import CheckpointError
 
 __all__ = ["CHECKPOINT_NAME", "fit", "scalars_dir"]
 
 CHECKPOINT_NAME = "last.pt"
+_ENTRIES = ("fingerprint", "epoch", "trainer", "rng", "history")
 _LOGGER_TYPES = ("csv", "tensorboard", "wandb")
 
 
@@ -50,16 +54,28 @@ def _make_logger(logger: Logger | str | None, log_dir: str | os.PathLike, exp_na
     return get_logger(logger, logger_name=str(log_dir), experiment_name=exp_name)
 
 
+def _step(row: list[str]) -> float:
+    try:
+        return float(row[0]) if len(row) == 2 else math.inf
+    except ValueError:
+        return math.inf  # a row cut short by a kill: drop it
+
+
 def _truncate_csv_logs(logger: CSVLogger, last_step: int) -> None:
-    """Drops rows logged after ``last_step`` (an epoch that finished after the checkpoint)."""
+    """Drops rows logged after ``last_step``: epochs the resumed checkpoint does not hold.
+
+    ``last_step = -1`` (no checkpoint: the run starts afresh) empties the files. A row cut
+    short by a kill is dropped too. Each file is rewritten atomically.
+    """
     folder = Path(logger.experiment.log_dir) / "scalars"
-    for path in folder.glob("*.csv") if folder.is_dir() else ():
+    for path in sorted(folder.glob("*.csv")) if folder.is_dir() else ():
         with open(path, newline="") as f:
-            rows = [row for row in csv.reader(f) if row and int(float(row[0])) <= last_step]
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "w", newline="") as f:
-            csv.writer(f, lineterminator="\n").writerows(rows)
-        os.replace(tmp, path)
+            text = f.read()
+        rows = [row for row in csv.reader(io.StringIO(text)) if row and _step(row) <= last_step]
+        out = io.StringIO()
+        csv.writer(out, lineterminator="\n").writerows(rows)
+        if out.getvalue() != text:
+            atomic_write_text(path, out.getvalue())
 
 
 def _check_positive(name: str, value: int) -> None:
@@ -96,8 +112,9 @@ def fit(
     global RNG states (torch, numpy, Python), the logger's position and the history. With
     ``resume=True`` an existing checkpoint is loaded (``weights_only=True``) and training
     continues from the epoch after it, so a killed run resumed with the same seed ends
-    exactly like an uninterrupted one; rows a CSV logger wrote after that checkpoint are
-    dropped. A checkpoint of another recipe or model is refused with a
+    exactly like an uninterrupted one: rows a CSV logger wrote after that checkpoint are
+    dropped, and without a checkpoint (killed before the first one) the CSV files are
+    emptied and training starts afresh. A checkpoint of another recipe or model is refused with a
     :class:`~torchrl_bv.trainers.CheckpointError` naming what differs. If training fails
     (e.g. :class:`~torchrl_bv.meta.MetaOptimizationError`), the last good checkpoint stays.
 
@@ -160,15 +177,27 @@ def fit(
     history: list[dict[str, float]] = []
     start = 0
     if ckpt_path is not None and resume and ckpt_path.exists():
-        state = load_checkpoint(ckpt_path, fingerprint=fingerprint)
-        trainer.load_state_dict(state["trainer"])
-        set_rng_state(state["rng"])
-        history = [dict(h) for h in state["history"]]
-        start = int(state["epoch"])
-        if logger is not None and state.get("logger") is not None:
-            logger.load_state_dict(state["logger"])
-        if isinstance(logger, CSVLogger):
-            _truncate_csv_logs(logger, start - 1)
+        state = load_checkpoint(ckpt_path, fingerprint=fingerprint, required=_ENTRIES)
+        try:
+            trainer.load_state_dict(state["trainer"])
+            set_rng_state(state["rng"])
+            history = [dict(h) for h in state["history"]]
+            start = int(state["epoch"])
+            if logger is not None and state.get("logger") is not None:
+                logger.load_state_dict(state["logger"])
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+            reason = " ".join(str(err).split())[:200] or type(err).__name__
+            raise CheckpointError(
+                f"{ckpt_path}: damaged checkpoint, its state does not fit this run "
+                f"({type(err).__name__}: {reason}); delete it to restart from epoch 0"
+            ) from None
+        if not 0 <= start <= len(history) or len(history) != start:
+            raise CheckpointError(
+                f"{ckpt_path}: damaged checkpoint, epoch {start} with {len(history)} epochs "
+                "of history; delete it to restart from epoch 0"
+            )
+    if isinstance(logger, CSVLogger):
+        _truncate_csv_logs(logger, start - 1)
 
     def checkpoint(finished: int) -> None:
         save_checkpoint(
