@@ -10,6 +10,11 @@
 - ``test_metrics_<env>.png``: the test-split metrics of ``results.json``;
 - ``report.md``: the tables (mean ± 95% CI half-width over seeds) and links to the figures;
 - ``summary.json``: the same numbers at full precision.
+
+Runs whose ``results.json`` records a divergence
+(:mod:`torchrl_bv.experiment.divergence`) are left out of the tables and figures (their NLL
+of 1e12 would swamp every mean) and listed, with the reason, under "Diverged runs" in
+``report.md`` and as ``divergence`` entries at the end of ``summary.json``.
 """
 
 from __future__ import annotations
@@ -96,7 +101,8 @@ def make_report(
         ) from None
     for stale in (p for prefix in _FIGURE_PREFIXES for p in out.glob(f"{prefix}_*.png")):
         stale.unlink()  # figures of an earlier report of this directory
-    conditions = summarise(group_runs(runs), last_epochs)
+    diverged = [r for r in runs if r.divergence is not None]
+    conditions = summarise(group_runs(r for r in runs if r.divergence is None), last_epochs)
     test_keys = [(title, "test/" + key) for title, key in TEST_METRICS]
 
     figures = [
@@ -109,9 +115,14 @@ def make_report(
     lines = [
         f"# torchrl-bv report: {directory}",
         "",
-        f"{len(runs)} runs ({finished} finished) in {len(conditions)} conditions. "
-        "Cells are the mean over seeds ± the half-width of its 95% confidence interval "
-        "(Student t); NLL in nats.",
+        f"{len(runs)} runs ({finished} finished, {len(diverged)} diverged) in "
+        f"{len(conditions)} conditions. Cells are the mean over seeds ± the half-width of its "
+        "95% confidence interval (Student t); NLL in nats."
+        + (
+            " Diverged runs are left out of the tables and figures, see the end."
+            if diverged
+            else ""
+        ),
         "",
         "## Test split (final model, results.json)",
         "",
@@ -124,6 +135,22 @@ def make_report(
         *[f"![{p.stem}]({p.name})" for p in figures],
         "",
     ]
+    if diverged:
+        lines += [
+            "## Diverged runs",
+            "",
+            "Final validation NLL above the bound of `torchrl_bv.experiment.divergence` "
+            "(reference NLL of the training targets' Gaussian + 10 nats per target dimension), "
+            "or a non-finite metric:",
+            "",
+            "| run | method | seed | reason |",
+            "|---|---|---|---|",
+            *[
+                f"| {r.path} | {r.method} ({r.setting}) | {r.seed} | {r.divergence['reason']} |"
+                for r in diverged
+            ],
+            "",
+        ]
     atomic_write_text(out / "report.md", "\n".join(lines))
     summary = [
         {
@@ -137,6 +164,10 @@ def make_report(
             },
         }
         for c in conditions
+    ]
+    summary += [
+        {"run": str(r.path), "method": r.method, "seed": r.seed, "divergence": r.divergence}
+        for r in diverged
     ]
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return out

@@ -91,6 +91,12 @@ class RunRecord:
         series = self.scalars.get(name, {})
         return [series[k] for k in sorted(series)[-last_epochs:]]
 
+    @property
+    def divergence(self) -> dict[str, Any] | None:
+        """The ``divergence`` verdict of ``results.json`` when the run diverged, else None."""
+        verdict = (self.results or {}).get("divergence")
+        return verdict if isinstance(verdict, dict) and verdict.get("diverged") else None
+
     def test_metric(self, name: str) -> float:
         """A test-split metric of ``results.json`` (NaN when absent)."""
         if self.results is None:
