@@ -14,6 +14,8 @@ POINT is one of
 * ``save-dataset``: halfway through writing a dataset's tensors (``.NAME.partial-*``);
 * ``hold:FILE``: after the first checkpoint (or before a dataset is saved) touch
   ``FILE.waiting`` and wait until ``FILE`` exists, holding the run's (dataset's) lock;
+* ``fsize:BYTES``: no file may grow beyond BYTES (``RLIMIT_FSIZE``, ``SIGXFSZ`` ignored):
+  a write past it fails with ``EFBIG``, as a full disk fails with ``ENOSPC``;
 * ``none``: run to the end.
 
 Linux only (it reads ``/proc/self/fd``). Not part of the package: the tests use it to kill a
@@ -128,6 +130,12 @@ def arm(point: str) -> None:
 
         fit_module.save_checkpoint = save_checkpoint
         sys.modules["torchrl_bv.data.collect"].save_dataset = save_dataset
+    elif point.startswith("fsize:"):
+        import resource
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        limit = int(point.split(":", 1)[1])
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
     elif point != "none":
         raise SystemExit(f"unknown point {point!r}")
 

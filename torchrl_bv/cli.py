@@ -242,7 +242,7 @@ class _JobLineFilter:
 
 
 def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
-    """Runs a task; a diverged run of a sweep is logged and the sweep goes on."""
+    """Runs a task; a diverged run of a sweep (exit status 3 alone) is logged, the sweep goes on."""
     import logging
 
     from hydra.core.hydra_config import HydraConfig
@@ -255,8 +255,8 @@ def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
     except _user_error_types() as err:
         if HydraConfig.get().mode == RunMode.RUN:
             raise _UserAbort(err) from err
-        if isinstance(err, RunDivergedError):
-            logging.getLogger(PROG).warning("%s", err)
+        if getattr(err, "exit_status", None) == RunDivergedError.exit_status:
+            logging.getLogger(PROG).warning("%s: %s", HydraConfig.get().runtime.output_dir, err)
             return None
         raise
 

@@ -10,7 +10,8 @@ class MetaOptimizationError(RuntimeError):
 
     The message names the epoch and what was non-finite; the caller's last checkpoint is
     left untouched (:func:`torchrl_bv.trainers.fit` writes checkpoints only after a
-    finished epoch).
+    finished epoch). Training has diverged, so the CLI exits with :attr:`exit_status` (3),
+    the status of a run whose finished model diverged.
 
     Examples:
         >>> raise MetaOptimizationError("epoch 3: both twins are non-finite")
@@ -18,3 +19,5 @@ class MetaOptimizationError(RuntimeError):
         ...
         torchrl_bv.meta.errors.MetaOptimizationError: epoch 3: both twins are non-finite
     """
+
+    exit_status = 3
