@@ -53,6 +53,9 @@ def test_train_run_dir_with_equal_signs_in_its_name(cli, tmp_path, stopped_run):
         p.parent for p in (tmp_path / "runs").rglob("config.yaml") if ".hydra" not in p.parts
     ]
     assert "=" in run_dir.name and "," in run_dir.name
+    mistyped = run_dir.parent / run_dir.name.replace("seed=3", "seed=4")
+    status, _, err = cli("train", mistyped.relative_to(tmp_path))
+    one_line(status, err, f"{mistyped.relative_to(tmp_path)}: not a torchrl-bv run directory")
     status, _, err = cli("train", run_dir.relative_to(tmp_path))
     assert status == 0, err
     assert json.loads((run_dir / "results.json").read_text())["seed"] == 3

@@ -372,11 +372,13 @@ def _is_run_dir_argument(arg: str) -> bool:
     """``train``'s first argument names a run directory rather than an override.
 
     Auto-named run directories contain ``=`` (``runs/lunar_lander/mean/profile=smoke``), so
-    an existing directory wins; a word without ``=`` is a (mistyped) directory too.
+    an existing directory wins; a word without ``=``, or a path whose folder exists
+    (``runs/lunar_lander/mean/profile=smok``, mistyped), is taken as a directory too.
     """
     if arg.startswith("-"):
         return False
-    return "=" not in arg or Path(arg).is_dir()
+    key = arg.split("=", 1)[0]
+    return "=" not in arg or Path(arg).is_dir() or ("/" in key and Path(key).parent.is_dir())
 
 
 def _train_args(args: list[str]) -> list[str]:
