@@ -171,6 +171,13 @@ def test_save_dataset_refuses_empty_data(tmp_path, datasets):
         (["seed=-1"], ["seed: expected an integer in [0, 2**64 - 1]", "got -1"]),
         (["split.seed=18446744073709551616"], ["split.seed: expected an integer in [0, 2**64"]),
         (["dataset.seed=-3"], ["dataset.seed: expected an integer in [0, 2**64 - 1]"]),
+        (["threads=-1"], ["threads: expected an integer >= 0, got -1."]),
+        (["optimizer.lr=inf"], ["optimizer.lr: expected a finite number >= 0, got inf."]),
+        (["dataset.num_envs=0"], ["dataset.num_envs: expected an integer >= 1, got 0."]),
+        (
+            ["dataset.path=null", "dataset.cache_dir=/proc/no/cache"],
+            ["dataset.cache_dir=/proc/no/cache: cannot create /proc/no/cache"],
+        ),
         (["split.fractions=[1.0,0.0,0.0]"], ["split.fractions: expected 3 shares", "each > 0"]),
         (["split.fractions=[0.5,0.5,0.0]"], ["split.fractions: expected 3 shares"]),
         (["split.fractions=[0.9,0.1]"], ["split.fractions: expected 3 shares"]),

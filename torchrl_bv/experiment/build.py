@@ -111,6 +111,9 @@ def validate_config(cfg: DictConfig) -> None:
                 )
     if "dataset" in cfg:
         _int_at_least(cfg, "dataset.size", 1)
+        _int_at_least(cfg, "dataset.num_envs", 1)
+    if "threads" in cfg:
+        _int_at_least(cfg, "threads", 0)
 
 
 def check_splits(cfg: DictConfig, splits: Any) -> None:

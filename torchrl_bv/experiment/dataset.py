@@ -179,6 +179,13 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
             "unset to collect into the cache."
         )
     if not path.exists():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError(
+                f"dataset.cache_dir={cfg.dataset.cache_dir}: cannot create {path.parent} "
+                f"({err.strerror})."
+            ) from None
         with dataset_lock(path, wait=True):
             if path.exists():  # collected by the process we waited for
                 return load_dataset(path, env_name=cfg.env)

@@ -258,6 +258,10 @@ def _unknown_options(cls: type, options: dict[str, Any]) -> list[str]:
     return sorted(set(options) - set(parameters) | ({"params"} & set(options)))
 
 
+def _is_finite_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _optimizer_node(name: str, node: DictConfig, stacked: bool) -> OptimizerOptions:
     """The optimiser class of ``node._target_`` and its options (``lr`` apart), checked."""
     from torchrl_bv.meta._optim import make_optimizer
@@ -275,6 +279,8 @@ def _optimizer_node(name: str, node: DictConfig, stacked: bool) -> OptimizerOpti
             f"{'it' if len(unknown) == 1 else 'them'} with {drop})."
         )
     lr = options.pop("lr", 1e-4)
+    if not _is_finite_number(lr):
+        raise ConfigError(f"{name}.lr: expected a finite number >= 0, got {lr!r}.")
     try:
         make_optimizer(
             cls, [torch.nn.Parameter(torch.zeros(2, 1))], lr=lr, kwargs=options, stacked=stacked

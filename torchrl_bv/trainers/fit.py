@@ -191,7 +191,7 @@ def fit(
                 f"{ckpt_path}: damaged checkpoint, its state does not fit this run "
                 f"({type(err).__name__}: {reason}); delete it to restart from epoch 0"
             ) from None
-        if not 0 <= start <= len(history) or len(history) != start:
+        if start != len(history):  # one history entry per finished epoch
             raise CheckpointError(
                 f"{ckpt_path}: damaged checkpoint, epoch {start} with {len(history)} epochs "
                 "of history; delete it to restart from epoch 0"
