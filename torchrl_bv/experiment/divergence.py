@@ -34,7 +34,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from torchrl_bv.experiment.errors import RunDivergedError
-from torchrl_bv.meta import LOG_KEYS, WeightedMeanWorst
+from torchrl_bv.meta import LOG_KEYS, nll_statistics
 
 __all__ = ["MARGIN_NATS_PER_DIM", "check_divergence", "reference_nll", "report_divergence"]
 
@@ -56,13 +56,14 @@ class _Marginal(nn.Module):
 
 
 def reference_nll(world_model: nn.Module, data: TensorDictBase) -> float:
-    """Mean NLL of ``data`` under the training targets' Gaussian (module docstring).
+    """Mean raw NLL of ``data`` under the training targets' Gaussian (module docstring).
 
-    Averaged over agents like ``val_nll_mean``
-    (:class:`~torchrl_bv.meta.WeightedMeanWorst` with ``w = 0``).
+    Per agent, then averaged over agents, like ``val_nll_mean``
+    (:func:`~torchrl_bv.meta.nll_statistics`; no utopia shift).
     """
     with torch.no_grad():
-        return WeightedMeanWorst(0.0)(_Marginal(world_model), data)
+        mean, _ = nll_statistics(_Marginal(world_model), data)
+    return float(mean.mean())
 
 
 def _finite_or_none(value: float | None) -> float | None:
