@@ -13,10 +13,11 @@ per agent), or when a test metric is not finite. Being 10 nats per dimension wor
 ``R`` means, for example, predicting every target about 4.5 standard deviations off
 (``z**2 / 2 = 10``) or with a standard deviation ``e**10`` (22,000) times too small: no
 model that trained normally is that bad, and a blown-up one is far beyond it. Measured on
-the small datasets of the tests (2 epochs): LunarLander ``R = -19.9`` (bound 60), models at
-``optimizer.lr=1e-4`` -19.5 (not yet better than ``R``, yet 80 nats below the bound);
-predator-prey ``R = -15.9`` (bound 144), models -14.1; with ``optimizer.lr=1e3`` the
-validation NLL is 7e12 to 1e16.
+the small datasets of the tests (2 epochs, ``profile=smoke``): LunarLander ``R = -18.8``
+(bound 61), models at ``optimizer.lr=1e-4`` -17.9 (not yet better than ``R``, and still 79
+nats below the bound); predator-prey ``R = -15.9`` (bound 144), models -14.1. With
+``optimizer.lr=1e2`` the final validation NLL is 1e3 to 3e10; from ``1e3`` on the loss
+usually turns NaN during training, which stops it with the same exit status.
 
 The verdict is stored in ``results.json`` as ``divergence``; a diverged single run then
 ends with one line and exit status 3 (:class:`~torchrl_bv.experiment.errors.RunDivergedError`),
