@@ -11,7 +11,10 @@ POINT is one of
   file holds half of the bytes;
 * ``rename:NAME:N``: the N-th write of NAME is complete in its temporary file, killed
   just before the rename;
+* ``csv-row:N``: halfway through the N-th CSV row the logger writes (a row cut short);
 * ``save-dataset``: halfway through writing a dataset's tensors (``.NAME.partial-*``);
+* ``swap-dataset``: while ``overwrite`` replaces a dataset, between moving the old one
+  aside (``.NAME.replaced-*``) and renaming the new one into place;
 * ``hold:FILE``: after the first checkpoint (or before a dataset is saved) touch
   ``FILE.waiting`` and wait until ``FILE`` exists, holding the run's (dataset's) lock;
 * ``fsize:BYTES``: no file may grow beyond BYTES (``RLIMIT_FSIZE``, ``SIGXFSZ`` ignored):
@@ -107,6 +110,31 @@ def arm(point: str) -> None:
     elif point.startswith(("half:", "rename:")):
         mode, name, nth = point.split(":")
         _patch_writes(mode, name, int(nth))
+    elif point.startswith("csv-row:"):
+        from torchrl.record.loggers.csv import CSVExperiment
+
+        nth, count = int(point.split(":")[1]), {"n": 0}
+        real_add = CSVExperiment.add_scalar
+
+        def add_scalar(self, name, value, global_step=None):
+            count["n"] += 1
+            if count["n"] == nth:
+                path = os.path.join(self.log_dir, "scalars", f"{name}.csv")
+                with open(path, "a") as f:
+                    f.write(f"{global_step},{value}"[:-3])  # no newline, digits missing
+                die()
+            return real_add(self, name, value, global_step=global_step)
+
+        CSVExperiment.add_scalar = add_scalar
+    elif point == "swap-dataset":
+        real_rename = os.rename
+
+        def rename(src, dst, *a, **k):
+            if ".partial-" in os.path.basename(os.fspath(src)):
+                die()
+            return real_rename(src, dst, *a, **k)
+
+        os.rename = rename
     elif point == "save-dataset":
         real_memmap = storage.TensorDictBase.memmap
 

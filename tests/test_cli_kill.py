@@ -56,6 +56,7 @@ def unbroken(tmp_path_factory, datasets):
 SCENARIOS = {
     "before the first checkpoint": ["before-checkpoint"],
     "while writing config.yaml": ["half:config.yaml:1"],
+    "while writing a CSV row": ["csv-row:20"],
     "while writing the first checkpoint": ["half:last.pt:1"],
     "while writing the second checkpoint": ["half:last.pt:2"],
     "before renaming a checkpoint": ["rename:last.pt:2"],
@@ -107,4 +108,17 @@ def test_kill_while_collecting_leaves_nothing_that_looks_valid(cli, tmp_path):
     assert [p.name for p in tmp_path.glob(".pp.partial-*")]  # the interrupted write
     status, _, err = cli(*args)
     assert status == 0, err
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".pp")) == [".pp.lock"]
+
+
+def test_kill_while_overwriting_a_dataset_keeps_one(cli, tmp_path):
+    out = tmp_path / "pp"
+    args = ("collect", "predator_prey", f"out={out}", "size=50", "progress=false")
+    assert cli(*args)[0] == 0
+    old = (out / "metadata.json").read_text()
+    run_killable("swap-dataset", *args, "seed=1", "overwrite=true", cwd=tmp_path)
+    assert not out.exists() and list(tmp_path.glob(".pp.replaced-*"))  # the old one, aside
+    status, _, err = cli(*args, "seed=1")  # the next collection puts it back first
+    assert status == 2 and "already exists" in err
+    assert (out / "metadata.json").read_text() == old
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".pp")) == [".pp.lock"]

@@ -70,6 +70,24 @@ def test_second_train_on_a_running_run_dir_is_refused(cli, tmp_path, datasets):
     assert status == 0 and "already finished" in out + err
 
 
+def test_run_of_a_sweep_takes_the_lock_of_its_directory(cli, tmp_path, datasets):
+    data = f"dataset.path={datasets['lunar_lander']}"
+    pid, release = _start_holding(tmp_path, "train", *ARGS, data, "hydra.run.dir=sweep/one")
+    try:
+        status, _, err = cli(
+            "sweep",
+            *ARGS,
+            data,
+            "hydra.sweep.dir=sweep",
+            "hydra.sweep.subdir=one",
+            "hydra/launcher=basic",
+        )
+        line = _refused(status, err, pid)
+        assert "run directory" in line and "sweep/one is in use" in line
+    finally:
+        _finish(pid, release, tmp_path)
+
+
 def test_second_collect_of_a_dataset_is_refused(cli, tmp_path):
     args = ("collect", "predator_prey", "out=pp", "size=50", "progress=false")
     pid, release = _start_holding(tmp_path, *args)
