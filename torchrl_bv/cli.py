@@ -242,7 +242,7 @@ class _JobLineFilter:
 
 
 def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
-    """Runs a task; a diverged run of a sweep (exit status 3 alone) is logged, the sweep goes on."""
+    """Runs a task; in a sweep, a diverged run (exit status 3) is logged and the sweep goes on."""
     import logging
 
     from hydra.core.hydra_config import HydraConfig

@@ -114,7 +114,12 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
-_TYPE_NAMES = {"str": "a string", "int": "an integer", "dict": "a JSON object"}
+# JSON types of the DatasetMetadata fields, by the annotation's base name.
+_JSON_TYPES: dict[str, tuple[type, str]] = {
+    "str": (str, "a string"),
+    "int": (int, "an integer"),
+    "dict": (dict, "a JSON object"),
+}
 
 
 def _base_type(annotation: str) -> str:
@@ -125,10 +130,8 @@ def _has_type(value: Any, annotation: str) -> bool:
     """Whether a JSON value fits a :class:`DatasetMetadata` field annotation (as a string)."""
     if value is None:
         return "None" in annotation
-    base = _base_type(annotation)
-    if base == "int":
-        return isinstance(value, int) and not isinstance(value, bool)
-    return isinstance(value, {"str": str, "dict": dict}[base])
+    kind, _ = _JSON_TYPES.get(_base_type(annotation), (object, ""))
+    return isinstance(value, kind) and not (kind is int and isinstance(value, bool))
 
 
 @dataclass
@@ -219,10 +222,10 @@ class DatasetMetadata:
             )
         for f in dataclasses.fields(cls):
             if f.name in raw and not _has_type(raw[f.name], str(f.type)):
+                expected = _JSON_TYPES[_base_type(str(f.type))][1]
+                null = " or null" if "None" in str(f.type) else ""
                 raise DatasetMetadataError(
-                    where,
-                    f"{f.name}: expected {_TYPE_NAMES[_base_type(str(f.type))]}"
-                    f"{' or null' if 'None' in str(f.type) else ''}, got {raw[f.name]!r}",
+                    where, f"{f.name}: expected {expected}{null}, got {raw[f.name]!r}"
                 )
         try:
             return cls(**raw)

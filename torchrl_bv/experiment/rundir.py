@@ -72,7 +72,7 @@ def register_resolvers() -> None:
 
     Examples:
         >>> register_resolvers()
-        >>> from omegaconf import DictConfig, OmegaConf
+        >>> from omegaconf import OmegaConf
         >>> OmegaConf.create({"d": "${bv_run_name:''}"}).d
         'default'
     """
