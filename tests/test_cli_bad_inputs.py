@@ -172,6 +172,8 @@ def test_save_dataset_refuses_empty_data(tmp_path, datasets):
         (["split.seed=18446744073709551616"], ["split.seed: expected an integer in [0, 2**64"]),
         (["dataset.seed=-3"], ["dataset.seed: expected an integer in [0, 2**64 - 1]"]),
         (["threads=-1"], ["threads: expected an integer >= 0, got -1."]),
+        (["meta.warmup_epochs=-1"], ["meta.warmup_epochs: expected an integer >= 0, got -1."]),
+        (["meta.entropy_coef=-1"], ["meta.entropy_coef: expected a finite number >= 0"]),
         (["optimizer.lr=inf"], ["optimizer.lr: expected a finite number >= 0, got inf."]),
         (["dataset.num_envs=0"], ["dataset.num_envs: expected an integer >= 1, got 0."]),
         (

@@ -114,6 +114,11 @@ def validate_config(cfg: DictConfig) -> None:
         _int_at_least(cfg, "dataset.num_envs", 1)
     if "threads" in cfg:
         _int_at_least(cfg, "threads", 0)
+    if "meta" in cfg:
+        _int_at_least(cfg, "meta.warmup_epochs", 0)
+        coef = cfg.meta.entropy_coef
+        if not _is_real(coef) or not 0.0 <= float(coef) < float("inf"):
+            raise ConfigError(f"meta.entropy_coef: expected a finite number >= 0, got {coef!r}.")
 
 
 def check_splits(cfg: DictConfig, splits: Any) -> None:
