@@ -140,3 +140,20 @@ def test_files_follow_the_umask(cli, tmp_path, datasets):
     run = tmp_path / "run"
     for name in ("config.yaml", "results.json", "checkpoints/last.pt", "report/report.md", ".lock"):
         assert stat.S_IMODE((run / name).stat().st_mode) == 0o664, name
+
+
+def test_sigterm_stops_a_run_cleanly_and_it_resumes(cli, tmp_path, datasets):
+    import signal
+
+    run_dir = tmp_path / "run"
+    data = f"dataset.path={datasets['lunar_lander']}"
+    pid, release = _start_holding(tmp_path, "train", *ARGS, data, f"hydra.run.dir={run_dir}")
+    os.kill(pid, signal.SIGTERM)
+    _, status = os.waitpid(pid, 0)
+    out = (tmp_path / "child.out").read_text()
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 143, out
+    assert "torchrl-bv train: terminated (SIGTERM); finished epochs are checkpointed" in out
+    assert "Traceback" not in out
+    status, _, err = cli("train", run_dir)
+    assert status == 0, err
+    assert sorted(read_scalar_csv(run_dir / "logs/train/scalars/val_meta.csv")) == [0, 1, 2]

@@ -31,7 +31,9 @@ import contextlib
 import os
 import re
 import shutil
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -316,6 +318,31 @@ def _run_hydra(
     return 0
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a scheduler's preemption), stopping the command like Ctrl-C."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM unwinds like Ctrl-C (one line, status 143) instead of killing silently.
+
+    Only in the main thread (where Python delivers signals); the previous handler is
+    restored afterwards.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def has_module(name: str) -> bool:
     """Whether ``name`` is importable (False also when a parent package is missing).
 
@@ -537,7 +564,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     user_errors = _user_error_types()
     debug = os.environ.get("HYDRA_FULL_ERROR") == "1"  # the user asked for tracebacks
     try:
-        return _dispatch(argv)
+        with _sigterm_as_interrupt():
+            return _dispatch(argv)
     except _UserAbort as abort:
         if debug:
             raise abort.error from None
@@ -549,9 +577,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"{PROG} {argv[0]}: error: {_one_line(err)}", file=sys.stderr)
         return getattr(err, "exit_status", USER_ERROR_STATUS)
-    except KeyboardInterrupt:
-        print(f"{PROG} {argv[0]}: interrupted; {_INTERRUPTED[argv[0]]}", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:
+        terminated = isinstance(stop, _Terminated)
+        how = "terminated (SIGTERM)" if terminated else "interrupted"
+        print(f"{PROG} {argv[0]}: {how}; {_INTERRUPTED[argv[0]]}", file=sys.stderr)
+        return 128 + signal.SIGTERM if terminated else 130
     except SystemExit as exc:  # argparse and Hydra's own flag errors
         return exc.code if isinstance(exc.code, int) else USER_ERROR_STATUS
 
