@@ -7,8 +7,9 @@ POINT is one of
 * ``before-checkpoint``: when the first checkpoint is about to be written (epoch 0's CSV
   rows are on disk, no checkpoint yet);
 * ``half:NAME:N``: halfway through the N-th (1-based) atomic write of the file NAME
-  (``last.pt``, ``config.yaml``, ``results.json``, ``alpha_mean.csv``...): the temporary
-  file holds half of the bytes;
+  (``last.pt``, ``results.json``, ``alpha_mean.csv``..., or ``FOLDER/NAME`` such as
+  ``run/config.yaml`` or ``.hydra/overrides.yaml``): the temporary file holds half of the
+  bytes;
 * ``rename:NAME:N``: the N-th write of NAME is complete in its temporary file, killed
   just before the rename;
 * ``csv-row:N``: halfway through the N-th CSV row the logger writes (a row cut short);
@@ -51,7 +52,10 @@ def _patch_writes(mode: str, name: str, nth: int) -> None:
 
     def is_ours(path: str) -> bool:
         base = os.path.basename(path)
-        return base.startswith(".") and base.endswith(".tmp") and _target(base) == name
+        if not (base.startswith(".") and base.endswith(".tmp")):
+            return False
+        folder = os.path.basename(os.path.dirname(path))
+        return (f"{folder}/{_target(base)}" if "/" in name else _target(base)) == name
 
     class HalfFile:
         def __init__(self, f):

@@ -55,7 +55,8 @@ def unbroken(tmp_path_factory, datasets):
 
 SCENARIOS = {
     "before the first checkpoint": ["before-checkpoint"],
-    "while writing config.yaml": ["half:config.yaml:1"],
+    "while writing Hydra's record": ["half:.hydra/hydra.yaml:1"],
+    "while writing config.yaml": ["half:run/config.yaml:1"],
     "while writing a CSV row": ["csv-row:20"],
     "while writing the first checkpoint": ["half:last.pt:1"],
     "while writing the second checkpoint": ["half:last.pt:2"],
@@ -87,6 +88,17 @@ def test_kill_then_resume_equals_unbroken_run(cli, tmp_path, datasets, unbroken,
     b = json.loads((unbroken / "results.json").read_text())
     assert a["test"] == b["test"] and a["divergence"] == b["divergence"]
     assert (run_dir / ".lock").read_text() == ""  # released: no holder recorded
+
+
+def test_kill_before_anything_is_recorded_needs_the_command_again(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    args = ("train", *ARGS, f"dataset.path={datasets['lunar_lander']}", f"hydra.run.dir={run_dir}")
+    run_killable("half:.hydra/overrides.yaml:1", *args, cwd=tmp_path)
+    status, _, err = cli("train", run_dir)  # nothing says how it was started
+    assert status == 2 and "no .hydra/overrides.yaml" in err
+    status, _, err = cli(*args)  # the command again: nothing had started, so no resume=true
+    assert status == 0, err
+    assert not list(run_dir.rglob("*.tmp"))
 
 
 def test_deleted_checkpoint_restarts_from_epoch_0(cli, tmp_path, datasets, unbroken):

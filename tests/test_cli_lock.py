@@ -51,6 +51,7 @@ def test_second_train_on_a_running_run_dir_is_refused(cli, tmp_path, datasets):
     try:
         holder = json.loads((run_dir / ".lock").read_text())
         assert holder["pid"] == pid and holder["host"] == socket.gethostname()
+        before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
         # the same command, the same with resume=true, and `train RUN_DIR`: all refused
         for extra in ([], ["resume=true"]):
             status, _, err = cli("train", *ARGS, data, f"hydra.run.dir={run_dir}", *extra)
@@ -58,7 +59,8 @@ def test_second_train_on_a_running_run_dir_is_refused(cli, tmp_path, datasets):
             assert f"run directory {run_dir} is in use" in line
         status, _, err = cli("train", run_dir)
         _refused(status, err, pid)
-        assert run_dir.is_dir() and (run_dir / "config.yaml").is_file()  # not cleaned up
+        # nothing of the running one changed, not even Hydra's record of its overrides
+        assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
     finally:
         _finish(pid, release, tmp_path)
     # the holder ran to the end alone: every epoch logged once

@@ -3,7 +3,8 @@
 A run directory holds::
 
     config.yaml          resolved configuration (written once the run has started training)
-    .hydra/              Hydra's own record (overrides.yaml, config.yaml, hydra.yaml)
+    .hydra/              Hydra's record (overrides.yaml, config.yaml, hydra.yaml), written by
+                         the run once it holds the lock
     logs/                torchrl CSVLogger scalars, one CSV per metric (step = epoch)
     checkpoints/         training state of the last completed epoch(s)
     results.json         test-split metrics, written last: its presence marks a finished run
@@ -47,6 +48,7 @@ RESULTS_FILE = "results.json"
 LOGS_DIR = "logs"
 CHECKPOINTS_DIR = "checkpoints"
 LOCK_FILE = ".lock"
+HYDRA_RECORD = ".hydra"
 
 
 def run_name(override_dirname: str) -> str:
@@ -147,7 +149,12 @@ class RunDirectory:
 
         Call it while holding :meth:`lock`. Returns the removed paths.
         """
-        folders = [self.path, self.checkpoint_dir, *self.logs_dir.glob("*/scalars")]
+        folders = [
+            self.path,
+            self.path / HYDRA_RECORD,
+            self.checkpoint_dir,
+            *self.logs_dir.glob("*/scalars"),
+        ]
         return [p for folder in folders for p in remove_temp_files(folder)]
 
     def write_config(self, cfg: Any) -> None:

@@ -35,7 +35,8 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_bv.experiment.build import build, check_horizon, check_splits, validate_config
 from torchrl_bv.experiment.divergence import check_divergence, report_divergence
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
-from torchrl_bv.experiment.rundir import LOCK_FILE, RunDirectory
+from torchrl_bv.experiment.rundir import HYDRA_RECORD, LOCK_FILE, RunDirectory
+from torchrl_bv.files import atomic_write_text
 from torchrl_bv.optim import TAdam
 
 __all__ = ["train_task", "IGNORED_ON_RESUME"]
@@ -55,7 +56,7 @@ def _output_dir() -> Path:
 
 
 def _only_hydra_files(path: Path) -> bool:
-    return all(p.name in (".hydra", LOCK_FILE) or p.suffix == ".log" for p in path.iterdir())
+    return all(p.name in (HYDRA_RECORD, LOCK_FILE) or p.suffix == ".log" for p in path.iterdir())
 
 
 def _remove_empty_parents(path: Path) -> None:
@@ -150,6 +151,23 @@ def _train(cfg: DictConfig) -> dict[str, Any]:
         return _train_locked(cfg, run_dir)
 
 
+def _write_hydra_record(cfg: DictConfig, run_dir: RunDirectory) -> None:
+    """Hydra's ``.hydra/`` record (config, hydra and overrides YAML), under the run's lock.
+
+    ``train.yaml`` sets ``hydra.output_subdir: null`` so that Hydra does not write it
+    before the task starts: a second process refused by the lock would otherwise have
+    replaced the running one's record with its own overrides.
+    """
+    from hydra.core.hydra_config import HydraConfig
+
+    hydra_cfg = HydraConfig.get()
+    record = run_dir.path / HYDRA_RECORD
+    # overrides.yaml first: it is what `torchrl-bv train RUN_DIR` reads back
+    atomic_write_text(record / "overrides.yaml", OmegaConf.to_yaml(hydra_cfg.overrides.task))
+    atomic_write_text(record / "config.yaml", OmegaConf.to_yaml(cfg))
+    atomic_write_text(record / "hydra.yaml", OmegaConf.to_yaml({"hydra": hydra_cfg}))
+
+
 def _train_locked(cfg: DictConfig, run_dir: RunDirectory) -> dict[str, Any]:
     fresh = not run_dir.has_started() and not run_dir.is_finished()
     for leftover in run_dir.remove_leftovers():
@@ -161,6 +179,7 @@ def _train_locked(cfg: DictConfig, run_dir: RunDirectory) -> dict[str, Any]:
             results = run_dir.read_results()
             report_divergence(run_dir, results)
             return results
+        _write_hydra_record(cfg, run_dir)  # the checks passed: this command is the run's
         optimizers = _optimizer_options(cfg)  # before a possibly long collection
         from torchrl_bv.experiment.dataset import prepare_dataset
 

@@ -72,6 +72,7 @@ hydra:
     footer: |-            # last lines of the help
       Resume a killed run with the same overrides plus resume=true, or: torchrl-bv train RUN_DIR.
       Sweeps: torchrl-bv sweep key=a,b ... (hydra/launcher=local | ray_local | ray | slurm).
+  output_subdir: null     # the .hydra/ record is written by the run itself, once it holds the run directory's lock
   job:
     name: train           # Hydra job name (log file train.log)
     chdir: false          # keep the working directory (relative dataset paths stay valid)
