@@ -68,3 +68,4 @@ def test_resume_refuses_a_changed_config(cli, tmp_path, datasets, interrupt_at_e
     assert status == 2
     assert "cannot resume, seed was 0 and is now 5" in err
     assert OmegaConf.load(run_dir / "config.yaml").seed == 0
+    assert "seed=5" not in (run_dir / ".hydra" / "overrides.yaml").read_text()  # record kept
