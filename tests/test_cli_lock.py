@@ -105,6 +105,31 @@ def test_second_collect_of_a_dataset_is_refused(cli, tmp_path):
     assert (tmp_path / "pp" / "metadata.json").is_file()
 
 
+def test_train_waits_for_a_collection_of_its_dataset(cli, tmp_path):
+    import threading
+
+    pid, release = _start_holding(
+        tmp_path, "collect", "predator_prey", "size=60", "seed=3", "progress=false"
+    )
+    threading.Timer(3.0, release.touch).start()  # the collection finishes 3 s later
+    start = time.monotonic()
+    status, out, err = cli(
+        "train",
+        "recipe=predator_prey/mean",
+        "profile=smoke",
+        "dataset.size=60",
+        "dataset.seed=3",
+        "hydra.run.dir=run",
+    )
+    _, code = os.waitpid(pid, 0)
+    assert os.WIFEXITED(code) and os.WEXITSTATUS(code) == 0
+    assert status == 0, err
+    # Without the wait both would collect and the second to save would fail ("already
+    # exists"): both succeeding means train waited and used the dataset the collect wrote.
+    assert time.monotonic() - start >= 3.0
+    assert (tmp_path / "run" / "results.json").is_file()
+
+
 def test_read_only_dataset_is_used_without_writing(cli, tmp_path, datasets):
     root = tmp_path / "ro"
     shutil.copytree(datasets["predator_prey"], root / "pp")
