@@ -189,3 +189,18 @@ def test_invalid_round_options():
     group = _group_model(_multi(16))
     with pytest.raises(ValueError, match="one policy name per agent"):
         TwinMetaOptimizer(IDMOLoss(group), meta, per_agent=True, policy=BetaMetaPolicy())
+
+
+def test_per_agent_agent_without_a_valid_validation_sample_keeps_its_base_twin():
+    train, val = _multi(96, 0), _multi(32, 1)
+    val["adversary", "mask"][:, 1] = False  # agent 1 has nothing to be scored on
+    model = _group_model(train)
+    twins = TwinMetaOptimizer(IDMOLoss(model), WeightedMeanWorst(0.5), per_agent=True)
+    stats = twins.train_epoch(train, val)
+    assert stats["policy_updated"] == 1.0  # agent 0 still informs the policy
+    # agent 1 gave no REINFORCE term: its outputs of the head got no gradient
+    head = twins.policy.net[-1]
+    torch.testing.assert_close(head.weight.grad[2:], torch.zeros_like(head.weight.grad[2:]))
+    assert not torch.equal(head.weight.grad[:2], torch.zeros_like(head.weight.grad[:2]))
+    # and its twins were not swapped: the kept model's agent 1 is the base twin's
+    assert stats["winner_sample"] in (0.0, 0.5)

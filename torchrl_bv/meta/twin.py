@@ -311,7 +311,11 @@ class TwinMetaOptimizer(EpochTrainerBase):
             ],
             -1,
         ) & torch.isfinite(meta)
-        if not bool(ok.any(0).all()):
+        # Per agent, an agent that no twin can be scored for (e.g. no valid validation
+        # sample: NaN column value) keeps its base twin and gives no policy term; only when
+        # nothing at all can be scored does training stop.
+        scored = ok.any(0)
+        if not bool(scored.all() if not self.per_agent else scored.any()):
             raise MetaOptimizationError(
                 f"epoch {self.epoch}: every twin is non-finite (training loss finite: "
                 f"{finite_columns.all(-1).tolist()}, meta-objective: {meta.tolist()}); "
@@ -336,7 +340,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         # Best twin per decision; on a tie a sample beats the base (reference rule).
         ranked = torch.where(ok, meta, torch.inf)
         best_sample = ranked[1:].argmin(0) + 1
-        sample_wins = ranked[1:].min(0).values <= ranked[0]
+        sample_wins = (ranked[1:].min(0).values <= ranked[0]) & scored
         winners = torch.where(sample_wins, best_sample, torch.zeros_like(best_sample))
         for cols, winner in zip(self._decisions, winners.tolist()):
             for other in range(twins):
