@@ -144,3 +144,18 @@ def test_default_parametrization_reaches_either_end_at_the_paper_meta_lr(target)
     # the form of 0.1 does not get far in the same budget: the reason for the new default
     old = _reach(target, parametrization="concentrations", steps=150)
     assert abs(old[-1] - 0.5) < 0.1, old[-10:]
+
+
+def test_independent_hyperparameters_share_nothing():
+    torch.manual_seed(0)
+    policy = BetaMetaPolicy(
+        {"alpha_a": (0.0, 1.0), "alpha_b": (0.0, 1.0)}, init_mean=0.3, independent=True
+    )
+    torch.testing.assert_close(policy.mean().detach(), torch.tensor([0.3, 0.3]))
+    # the log-density of hyperparameter 0 depends only on network 0 (and its input)
+    policy.log_probs(torch.tensor([0.4, 0.6]))[0].backward()
+    assert all(p.grad is None or not p.grad.abs().sum() for p in policy.net[1].parameters())
+    assert policy.constant_input.grad[1].abs().sum() == 0
+    assert policy.constant_input.grad[0].abs().sum() > 0
+    with pytest.raises(ValueError, match="independent"):
+        BetaMetaPolicy(independent="yes")

@@ -198,9 +198,10 @@ def test_per_agent_agent_without_a_valid_validation_sample_keeps_its_base_twin()
     twins = TwinMetaOptimizer(IDMOLoss(model), WeightedMeanWorst(0.5), per_agent=True)
     stats = twins.train_epoch(train, val)
     assert stats["policy_updated"] == 1.0  # agent 0 still informs the policy
-    # agent 1 gave no REINFORCE term: its outputs of the head got no gradient
-    head = twins.policy.net[-1]
-    torch.testing.assert_close(head.weight.grad[2:], torch.zeros_like(head.weight.grad[2:]))
-    assert not torch.equal(head.weight.grad[:2], torch.zeros_like(head.weight.grad[:2]))
+    # agent 1 gave no REINFORCE term: its own network got no gradient, agent 0's did
+    assert twins.policy.independent
+    for p in twins.policy.net[1].parameters():
+        torch.testing.assert_close(p.grad, torch.zeros_like(p.grad))
+    assert any(bool(p.grad.abs().sum() > 0) for p in twins.policy.net[0].parameters())
     # and its twins were not swapped: the kept model's agent 1 is the base twin's
     assert stats["winner_sample"] in (0.0, 0.5)

@@ -367,8 +367,9 @@ def _build_components(
             declared = list(loss.coefficients)
             prefix = "alpha" if "alpha" in declared or not declared else declared[0]
             policy_node = OmegaConf.to_container(cfg.meta.policy)
-            if per_agent:
+            if per_agent:  # one alpha per agent, each from its own network
                 policy_node["ranges"] = {n: [0.0, 1.0] for n in per_agent_names(model, prefix)}
+                policy_node.setdefault("independent", True)
             elif policy_node.get("ranges") is None:
                 policy_node["ranges"] = {prefix: [0.0, 1.0]}
             trainer = TwinMetaOptimizer(

@@ -25,6 +25,12 @@ def _inverse_softplus(x: torch.Tensor) -> torch.Tensor:
 PARAMETRIZATIONS = ("mean_concentration", "concentrations")
 
 
+def _mlp(input_size: int, hidden_size: int, output_size: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(input_size, hidden_size), nn.ReLU(), nn.Linear(hidden_size, output_size)
+    )
+
+
 class BetaMetaPolicy(nn.Module):
     r"""Independent Beta distributions over bounded hyperparameters, from a stateless network.
 
@@ -81,6 +87,10 @@ class BetaMetaPolicy(nn.Module):
         input_size: size of the learned constant input. Defaults to ``1``.
         input_scale: initial value of every entry of the constant input. Defaults to
             ``None``: ``100`` for ``"mean_concentration"``, ``1`` for ``"concentrations"``.
+        independent: one network (hidden layer and constant input) per hyperparameter
+            instead of one network with ``2 n`` outputs, so that the hyperparameters learn
+            without sharing parameters or optimiser statistics (used for one alpha per
+            agent). Defaults to ``False``.
 
     Examples:
         >>> import torch
@@ -116,6 +126,7 @@ class BetaMetaPolicy(nn.Module):
         hidden_size: int = 100,
         input_size: int = 1,
         input_scale: float | None = None,
+        independent: bool = False,
     ) -> None:
         ranges = {"alpha": (0.0, 1.0)} if ranges is None else ranges
         if not isinstance(ranges, Mapping) or not ranges:
@@ -146,6 +157,8 @@ class BetaMetaPolicy(nn.Module):
                 raise ValueError(f"{field} must be finite and >= 0, got {value!r}")
         if input_scale is None:
             input_scale = 100.0 if parametrization == "mean_concentration" else 1.0
+        if not isinstance(independent, bool):
+            raise ValueError(f"independent must be a bool, got {independent!r}")
         if isinstance(input_scale, bool) or not (math.isfinite(input_scale) and input_scale > 0.0):
             raise ValueError(f"input_scale must be finite and > 0, got {input_scale!r}")
         floor = (
@@ -206,10 +219,14 @@ class BetaMetaPolicy(nn.Module):
         self.min_total_concentration = float(min_total_concentration)
         self.register_buffer("low", torch.tensor(lows))
         self.register_buffer("high", torch.tensor(highs))
-        self.constant_input = nn.Parameter(torch.full((input_size,), float(input_scale)))
-        self.net = nn.Sequential(
-            nn.Linear(input_size, hidden_size), nn.ReLU(), nn.Linear(hidden_size, 2 * len(names))
-        )
+        self.independent = independent
+        n = len(names)
+        if independent:  # one network (and constant input) per hyperparameter
+            self.constant_input = nn.Parameter(torch.full((n, input_size), float(input_scale)))
+            self.net = nn.ModuleList([_mlp(input_size, hidden_size, 2) for _ in names])
+        else:
+            self.constant_input = nn.Parameter(torch.full((input_size,), float(input_scale)))
+            self.net = _mlp(input_size, hidden_size, 2 * n)
         with torch.no_grad():
             unit = torch.tensor(unit_means, dtype=torch.float64)
             total = torch.tensor(totals, dtype=torch.float64)
@@ -219,9 +236,12 @@ class BetaMetaPolicy(nn.Module):
             else:
                 target = torch.stack([unit, 1 - unit], -1) * total[:, None]
                 raw_target = _inverse_softplus(target - self.min_concentration)
-            head = self.net[-1]
-            hidden = self.net[:-1](self.constant_input)
-            head.bias.copy_(raw_target.reshape(-1).float() - head.weight @ hidden)
+            nets = list(self.net) if independent else [self.net]
+            inputs = list(self.constant_input) if independent else [self.constant_input]
+            targets = raw_target.reshape(len(nets), -1).float()
+            for net, x, target in zip(nets, inputs, targets):
+                head = net[-1]
+                head.bias.copy_(target - head.weight @ net[:-1](x))
 
     @property
     def num_hyperparameters(self) -> int:
@@ -230,7 +250,10 @@ class BetaMetaPolicy(nn.Module):
 
     def concentrations(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Concentrations ``(a, b)`` of the Betas, each of shape ``[n]``."""
-        raw = self.net(self.constant_input).view(-1, 2)
+        if self.independent:
+            raw = torch.stack([net(x) for net, x in zip(self.net, self.constant_input)])
+        else:
+            raw = self.net(self.constant_input).view(-1, 2)
         if self.parametrization == "mean_concentration":
             mean = torch.sigmoid(raw[:, 0]).clamp(_UNIT_EPS, 1 - _UNIT_EPS)
             total = self.min_total_concentration + F.softplus(raw[:, 1])

@@ -179,7 +179,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         agent_names = per_agent_names(self.world_model, first)
         if policy is None:
             ranges = {name: (0.0, 1.0) for name in (agent_names if per_agent else [first])}
-            policy = BetaMetaPolicy(ranges)
+            policy = BetaMetaPolicy(ranges, independent=per_agent)
         if not isinstance(policy, BetaMetaPolicy):
             raise ValueError(f"policy must be a BetaMetaPolicy, got {type(policy).__name__}")
         if per_agent:
