@@ -133,7 +133,7 @@ def _reach(target: float, *, parametrization: str = "mean_concentration", steps:
         opt.zero_grad()
         (delta * policy.log_prob(alpha)).backward()
         opt.step()
-        means.append(float(policy.mean()))
+        means.append(float(policy.mean().detach()))
     return means
 
 
