@@ -118,7 +118,9 @@ def test_command_and_collect_errors(cli, tmp_path, datasets):
     status, _, err = cli("collect", "lunar_lander", f"out={datasets['lunar_lander']}")
     _one_line_error(status, err, "already exists")
     status, _, err = cli("collect", "predator_prey", "operator=keyboard", f"out={tmp_path / 'x'}")
-    _one_line_error(status, err, "operator=keyboard: only lunar_lander")
+    _one_line_error(
+        status, err, "operator: expected one of scripted for predator_prey", "'keyboard'"
+    )
     status, _, err = cli("collect", "lunar_lander", "size=many")
     _one_line_error(status, err, "size", "could not be converted to Integer")
     status, _, err = cli("train", str(tmp_path / "no_run_here"))

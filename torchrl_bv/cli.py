@@ -38,13 +38,15 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from torchrl_bv.environments import ENV_NAMES
+
 __all__ = ["main"]
 
 PROG = "torchrl-bv"
 COMMANDS = ("collect", "train", "sweep", "report")
 USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
 
-  collect ENV [key=value ...]   collect a dataset (ENV: lunar_lander | predator_prey);
+  collect ENV [key=value ...]   collect a dataset (ENV: {" | ".join(ENV_NAMES)});
                                 --out DIR, --size N, --seed S, --operator scripted|keyboard,
                                 --overwrite are shorthands for out=DIR size=N ...
   train [RUN_DIR] [key=value ...]
@@ -55,7 +57,7 @@ USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
 Run `{PROG} COMMAND --help` for the options of a command (Hydra's help for
 collect/train/sweep: config groups and their choices).
 """
-ENV_CHOICES = ("lunar_lander", "predator_prey")
+ENV_CHOICES = ENV_NAMES  # the registry's names (torchrl_bv.environments)
 USER_ERROR_STATUS = 2  # a user error (one line on stderr); 3: a run diverged (RunDivergedError)
 _INTERRUPTED = {  # what Ctrl-C leaves behind, per command
     "train": "finished epochs are checkpointed, continue with resume=true",

@@ -242,6 +242,7 @@ def collect_lunar_lander(
     seed: int = 0,
     operator: Literal["scripted", "keyboard"] = "scripted",
     operator_config: LunarLanderPilotConfig | KeyboardPilotConfig | Mapping | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
     num_envs: int = 16,
     overwrite: bool = False,
     progress: bool = True,
@@ -257,6 +258,8 @@ def collect_lunar_lander(
         operator: ``"scripted"`` (:class:`LunarLanderPilot`) or ``"keyboard"`` (a person).
         operator_config: :class:`LunarLanderPilotConfig` (scripted) or
             :class:`KeyboardPilotConfig` (keyboard), or a mapping of their fields.
+        env_kwargs: must be empty: ``LunarLander-v3`` is always the continuous version
+            (accepted so that every environment's collection takes the same keywords).
         num_envs: environments stepped together (scripted operator only); part of what
             determines the data, recorded in the metadata.
         overwrite: replace an existing dataset at ``out_dir``.
@@ -279,6 +282,11 @@ def collect_lunar_lander(
         (True, 8, 'scripted')
     """
     _check_size(size)
+    if env_kwargs:
+        raise CollectionError(
+            None,
+            f"env_kwargs: LunarLander takes no environment arguments, got {sorted(env_kwargs)}",
+        )
     if operator == "keyboard":
         from torchrl_bv.data.keyboard import collect_lunar_lander_keyboard
 
@@ -330,8 +338,10 @@ def collect_predator_prey(
     *,
     size: int = DEFAULT_PREDATOR_PREY_SIZE,
     seed: int = 0,
+    operator: Literal["scripted"] = "scripted",
     operator_config: PredatorPreyConfig | Mapping | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
+    num_envs: int = 1,
     overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
@@ -342,11 +352,13 @@ def collect_predator_prey(
         size: minimum number of environment steps (one step = one transition of every agent);
             whole episodes are kept.
         seed: environment seed (the controllers are deterministic).
+        operator: ``"scripted"``, the only one (the keyword every collection takes).
         operator_config: :class:`PredatorPreyConfig` or a mapping of its fields.
         env_kwargs: ``simple_tag`` arguments overriding the defaults (``num_good=1``,
             ``num_adversaries=3``, ``num_obstacles=2``, ``max_cycles=25``) and the
             partial-observability options of :mod:`torchrl_bv.data.mpe` (full observation
             by default; options that hide what the controllers read are refused).
+        num_envs: must be 1 (one MPE world is stepped).
         overwrite: replace an existing dataset at ``out_dir``.
         progress: show a tqdm bar (transitions/s).
 
@@ -355,9 +367,16 @@ def collect_predator_prey(
 
     Raises:
         DatasetExistsError: ``out_dir`` exists and ``overwrite`` is false (before collecting).
-        CollectionError: bad ``size``, ``operator_config`` or ``env_kwargs``.
+        CollectionError: bad ``size``, ``operator``, ``operator_config``, ``env_kwargs`` or
+            ``num_envs``.
     """
     _check_size(size)
+    if operator != "scripted":
+        raise CollectionError(
+            None, f"operator: predator-prey is driven by the scripted controllers, got {operator!r}"
+        )
+    if num_envs != 1:
+        raise CollectionError(None, f"num_envs: predator-prey steps one world, got {num_envs!r}")
     env_kwargs = dict(env_kwargs or {})
     unknown = sorted(set(env_kwargs) - set(_PREDATOR_PREY.default_kwargs))
     if unknown:

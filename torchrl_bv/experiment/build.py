@@ -14,11 +14,12 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_bv.environments import ENV_NAMES
 from torchrl_bv.experiment.errors import ConfigError
 
 __all__ = ["ENVS", "SEED_MAX", "build", "check_horizon", "check_splits", "validate_config"]
 
-ENVS = ("lunar_lander", "predator_prey")
+ENVS = ENV_NAMES  # the registry's names (torchrl_bv.environments)
 SPLITS = ("episode", "transition")
 
 log = logging.getLogger(__name__)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_bv.environments import get_environment
 from torchrl_bv.experiment.build import validate_config
 from torchrl_bv.experiment.dataset import (
     collect_dataset,
@@ -17,11 +18,9 @@ from torchrl_bv.experiment.dataset import (
 )
 from torchrl_bv.experiment.errors import ConfigError
 
-__all__ = ["OPERATORS", "collect_task"]
+__all__ = ["collect_task"]
 
 log = logging.getLogger(__name__)
-
-OPERATORS = ("scripted", "keyboard")
 
 
 def collect_task(cfg: DictConfig) -> Path:
@@ -31,12 +30,11 @@ def collect_task(cfg: DictConfig) -> Path:
     if cfg.seed is not None:
         cfg.dataset.seed = cfg.seed
     validate_config(cfg)
-    if cfg.operator not in OPERATORS:
+    operators = get_environment(cfg.env).operators
+    if cfg.operator not in operators:
         raise ConfigError(
-            f"operator: expected one of {', '.join(OPERATORS)}, got {cfg.operator!r}."
+            f"operator: expected one of {', '.join(operators)} for {cfg.env}, got {cfg.operator!r}."
         )
-    if cfg.operator == "keyboard" and cfg.env != "lunar_lander":
-        raise ConfigError(f"operator=keyboard: only lunar_lander is flown by hand, not {cfg.env}.")
     out = Path(cfg.out).expanduser() if cfg.out is not None else dataset_path(cfg)
     try:  # fail before a long collection, not when saving it
         out.parent.mkdir(parents=True, exist_ok=True)

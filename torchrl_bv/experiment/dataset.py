@@ -111,38 +111,23 @@ def collect_dataset(
     overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Collects ``size`` transitions of ``env`` into ``path`` with :mod:`torchrl_bv.data`.
+    """Collects ``size`` transitions of ``env`` into ``path`` with its registered collector.
 
-    ``operator`` is ``"scripted"`` (the default operator of the environment, parametrised by
-    ``operator_params``) or ``"keyboard"`` (LunarLander flown by a person); ``env_kwargs``
-    are the environment arguments (predator-prey only). Returns the dataset directory; see
-    :func:`prepare_dataset` for an example.
+    ``operator`` is one of the environment's operators (:mod:`torchrl_bv.environments`:
+    ``"scripted"``, parametrised by ``operator_params``, or ``"keyboard"`` for LunarLander
+    flown by a person); ``env_kwargs`` are the environment arguments. Returns the dataset
+    directory; see :func:`prepare_dataset` for an example.
     """
-    from torchrl_bv.data import collect_lunar_lander, collect_predator_prey
+    from torchrl_bv.environments import get_environment
 
-    params = dict(operator_params or {})
-    if env == "lunar_lander":
-        if env_kwargs:
-            raise ConfigError(
-                f"dataset.env_kwargs: LunarLander takes no environment arguments, got "
-                f"{sorted(env_kwargs)}."
-            )
-        return collect_lunar_lander(
-            path,
-            size=size,
-            seed=seed,
-            operator=operator,
-            operator_config=params,
-            num_envs=num_envs,
-            overwrite=overwrite,
-            progress=progress,
-        )
-    return collect_predator_prey(
+    return get_environment(env).collect(
         path,
         size=size,
         seed=seed,
-        operator_config=params,
+        operator=operator,
+        operator_config=dict(operator_params or {}),
         env_kwargs=env_kwargs,
+        num_envs=num_envs,
         overwrite=overwrite,
         progress=progress,
     )
