@@ -240,7 +240,7 @@ class OptimizerOptions(NamedTuple):
 def _optimizer_class(name: str, target: Any, stacked: bool) -> type[torch.optim.Optimizer]:
     from hydra.utils import get_class
 
-    from torchrl_bv.meta._optim import ELEMENTWISE, check_optimizer_class, public_name
+    from torchrl_bv.optim.stacked import ELEMENTWISE, check_optimizer_class, public_name
 
     hydra_log = logging.getLogger("hydra.utils")
     disabled, hydra_log.disabled = hydra_log.disabled, True  # it logs the error over lines
@@ -283,7 +283,7 @@ def _is_finite_number(x: Any) -> bool:
 
 def _optimizer_node(name: str, node: DictConfig, stacked: bool) -> OptimizerOptions:
     """The optimiser class of ``node._target_`` and its options (``lr`` apart), checked."""
-    from torchrl_bv.meta._optim import make_optimizer
+    from torchrl_bv.optim.stacked import make_optimizer
 
     options = OmegaConf.to_container(node, resolve=True)
     assert isinstance(options, dict)

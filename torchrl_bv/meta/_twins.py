@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import copy
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -38,7 +38,14 @@ from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 if TYPE_CHECKING:
     from torchrl_bv.meta.policy import BetaMetaPolicy
 
-__all__ = ["BatchedTwins", "VmapTwins", "learner_layout", "make_twins", "per_agent_names"]
+__all__ = [
+    "BatchedTwins",
+    "VmapTwins",
+    "learner_groups",
+    "learner_layout",
+    "make_twins",
+    "per_agent_names",
+]
 
 TWINS = 2  # the reference: one base and one sample twin
 GROUP_SEPARATOR = "_"
@@ -142,6 +149,20 @@ def check_policy_ranges(loss_module: LossModule, policy: BetaMetaPolicy) -> None
                 f"policy range of {name!r} is [{low:g}, {high:g}], but "
                 f"{type(loss_module).__name__}.{base} must be {spec.describe()}"
             )
+
+
+def learner_groups(world_model: torch.nn.Module) -> list[dict[str, Any]]:
+    """The model's parameters as groups with ``learner_dims``: 1 for agent-batched ones.
+
+    An agent-batched parameter ``[A, ...]`` holds ``A`` agents' own weights; t-Adam must
+    treat each agent as its own learner (its Student-t weight reduces over one agent's
+    slice), as it would step ``A`` separate models.
+    """
+    layout = learner_layout(world_model)
+    groups: dict[int, list[torch.Tensor]] = {}
+    for name, p in world_model.named_parameters():
+        groups.setdefault(0 if layout[name][1] is None else 1, []).append(p)
+    return [{"params": params, "learner_dims": dims} for dims, params in groups.items()]
 
 
 class _TwinsBase(ABC):

@@ -12,9 +12,10 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, column_stats
-from torchrl_bv.meta._optim import check_optimizer_class, learner_groups, make_optimizer
+from torchrl_bv.meta._twins import learner_groups
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.optim import TAdam
+from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 
 __all__ = ["FixedAlphaTrainer"]
 

@@ -16,7 +16,6 @@ from torchrl_bv.meta._base import (
     _non_negative_float,
     _positive_int,
 )
-from torchrl_bv.meta._optim import check_optimizer_class, make_optimizer
 from torchrl_bv.meta._twins import (
     check_policy_ranges,
     coefficient_index,
@@ -26,6 +25,7 @@ from torchrl_bv.meta._twins import (
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.optim import TAdam
+from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 
 __all__ = ["TwinMetaOptimizer"]
 

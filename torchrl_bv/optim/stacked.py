@@ -1,4 +1,7 @@
-"""The model optimiser of the trainers: which classes can step the stacked twins, and how.
+"""Optimisers over stacked learners: which classes can step them, and how.
+
+The trainers of :mod:`torchrl_bv.meta` step stacked learners (twins, agents) with one
+optimiser; this module holds the rules.
 
 The twins are one parameter set with a leading dimension of 2 stepped by one optimiser, so
 that optimiser must be *element-wise*: its update of a stacked ``[2, ...]`` parameter must
@@ -28,13 +31,12 @@ import torch
 from torch.optim import Optimizer
 
 import torchrl_bv.optim
-from torchrl_bv.optim import TAdam
+from torchrl_bv.optim.tadam import TAdam
 
 __all__ = [
     "ELEMENTWISE",
     "check_optimizer_class",
     "copy_learner_state_",
-    "learner_groups",
     "make_optimizer",
     "public_name",
 ]
@@ -87,22 +89,6 @@ def check_optimizer_class(optimizer_class: Any, *, stacked: bool) -> type[Optimi
             f"backward()), got {public_name(optimizer_class)}, whose step needs one"
         )
     return optimizer_class
-
-
-def learner_groups(world_model: torch.nn.Module) -> list[dict[str, Any]]:
-    """The model's parameters as groups with ``learner_dims``: 1 for agent-batched ones.
-
-    An agent-batched parameter ``[A, ...]`` holds ``A`` agents' own weights; t-Adam must
-    treat each agent as its own learner (its Student-t weight reduces over one agent's
-    slice), as it would step ``A`` separate models.
-    """
-    from torchrl_bv.meta._twins import learner_layout
-
-    layout = learner_layout(world_model)
-    groups: dict[int, list[torch.Tensor]] = {}
-    for name, p in world_model.named_parameters():
-        groups.setdefault(0 if layout[name][1] is None else 1, []).append(p)
-    return [{"params": params, "learner_dims": dims} for dims, params in groups.items()]
 
 
 def make_optimizer(
