@@ -84,18 +84,11 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
         OSError,
         LockHeldError,
     ]
-    with contextlib.suppress(ImportError, AttributeError):
-        from torchrl_bv.data import DatasetError
+    from torchrl_bv.data import DatasetError
+    from torchrl_bv.meta import MetaOptimizationError
+    from torchrl_bv.trainers import CheckpointError
 
-        types.append(DatasetError)
-    with contextlib.suppress(ImportError, AttributeError):
-        from torchrl_bv.trainers import CheckpointError
-
-        types.append(CheckpointError)
-    with contextlib.suppress(ImportError, AttributeError):
-        from torchrl_bv.meta import MetaOptimizationError
-
-        types.append(MetaOptimizationError)
+    types += [DatasetError, CheckpointError, MetaOptimizationError]
     return tuple(types)
 
 
@@ -283,9 +276,9 @@ def _check_flags(command: str, args: Sequence[str]) -> None:
 
     from torchrl_bv.experiment.errors import ConfigError
 
-    known = get_args_parser()._option_string_actions
-    for arg in args:
-        if arg.startswith("-") and arg.split("=", 1)[0] not in known:
+    _, unknown = get_args_parser().parse_known_args(list(args))
+    for arg in unknown:
+        if arg.startswith("-"):
             raise ConfigError(
                 f"unknown option {arg!r}; settings are key=value overrides "
                 f"(`{PROG} {command} --help` lists them)."
@@ -305,18 +298,14 @@ def _run_hydra(
     register_schemas()
     register_resolvers()
     entry = hydra.main(config_path=SEARCH_PATH, config_name=config_name, version_base="1.3")(task)
-    stderr = sys.stderr
-    jobs = _JobLineFilter(stderr)
-    with _patched_argv_env([f"{PROG} {command}", *args]):
-        sys.stderr = jobs
+    jobs = _JobLineFilter(sys.stderr)
+    with _patched_argv_env([f"{PROG} {command}", *args]), contextlib.redirect_stderr(jobs):
         try:
             entry()
         except _user_error_types() as err:
             if jobs.job is None:
                 raise
             raise _UserAbort(err, job=f"run {jobs.job}") from err
-        finally:
-            sys.stderr = stderr
     return 0
 
 
