@@ -52,6 +52,9 @@ def _one_line_error(status, err, *needles):
         (["eval.horizons=[0,10]"], ["eval.horizons: expected integers >= 1, got [0, 10]."]),
         (["train.batch_size=0"], ["train.batch_size: expected an integer >= 1, got 0."]),
         (["split.by=day"], ["split.by: expected one of episode, transition, got 'day'."]),
+        (["meta.num_samples=0"], ["meta.num_samples: expected an integer >= 1, got 0."]),
+        (["meta.meta_every=-1"], ["meta.meta_every: expected an integer >= 1, got -1."]),
+        (["meta.per_agent=maybe"], ["meta.per_agent", "not a valid bool"]),
     ],
 )
 def test_config_errors(cli, tmp_path, args, needles):

@@ -117,6 +117,10 @@ def validate_config(cfg: DictConfig) -> None:
         _int_at_least(cfg, "threads", 0)
     if "meta" in cfg:
         _int_at_least(cfg, "meta.warmup_epochs", 0)
+        if "num_samples" in cfg.meta:
+            _int_at_least(cfg, "meta.num_samples", 1)
+        if cfg.meta.get("meta_every") is not None:
+            _int_at_least(cfg, "meta.meta_every", 1)
         coef = cfg.meta.entropy_coef
         if not _is_real(coef) or not 0.0 <= float(coef) < float("inf"):
             raise ConfigError(f"meta.entropy_coef: expected a finite number >= 0, got {coef!r}.")
