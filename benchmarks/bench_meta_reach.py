@@ -360,6 +360,12 @@ def report(args: argparse.Namespace, specs: list[dict], runs: dict) -> dict:
     def objective(run: dict, w: float) -> float:
         return (1 - w) * run["j0_last"] + w * run["j1_last"]
 
+    def raw_objective(run: dict, w: float) -> float:
+        """Eq. 17 on raw NLL (``shift="none"``), from the recorded validation mean/worst."""
+        mean = statistics.mean(run["curves"]["val_nll_mean"][-args.last :])
+        worst = statistics.mean(run["curves"]["val_nll_worst"][-args.last :])
+        return (1 - w) * mean + w * worst
+
     print(
         f"\nreal LunarLander: size {args.size}, {args.epochs} epochs, seeds {args.seeds}, "
         f"grid {args.grid_loss} alpha {args.grid}, twins {args.twin_loss}+MO meta lr "
@@ -429,6 +435,21 @@ def report(args: argparse.Namespace, specs: list[dict], runs: dict) -> dict:
                 within_step=close,
                 within_sd=good,
             )
+    if grid:
+        print(
+            "\ngrid's best alpha per seed under the raw-NLL eq. 17 (shift='none'), for reference:"
+        )
+        for w in args.w:
+            best = [
+                min(args.grid, key=lambda a: raw_objective(grid[(a, s)], w)) for s in args.seeds
+            ]
+            print(f"w={w:g}: " + " / ".join(f"{a:g}" for a in best))
+        summary["grid_best_alpha_raw"] = {
+            f"{w:g}": [
+                min(args.grid, key=lambda a: raw_objective(grid[(a, s)], w)) for s in args.seeds
+            ]
+            for w in args.w
+        }
     if twin:
         print("\ntwins: alpha-bar at epochs 10 / 25 / 50 / last, winner-sample share")
         for (w, s), r in sorted(twin.items()):
