@@ -68,6 +68,13 @@ DEFAULT_CACHE = Path(os.environ.get("TORCHRL_BV_CACHE", "~/.cache/torchrl_bv")).
 
 
 # ----------------------------------------------------------------------------- synthetic
+
+
+def _sd(values: list[float]) -> float:
+    """Sample standard deviation, 0 for a single value (one seed)."""
+    return statistics.stdev(values) if len(values) > 1 else 0.0
+
+
 def synthetic_run(
     target: float,
     *,
@@ -190,7 +197,7 @@ def synthetic(args: argparse.Namespace) -> dict:
                 + " ".join("-" if f is None else str(f) for f in firsts)
                 + f" | {'-' if median is None else median} | {len(reached)}/{len(firsts)} | "
                 + (f"{statistics.mean(inside):.2f}" if inside else "-")
-                + f" | {statistics.mean(finals):.3f} ± {statistics.stdev(finals):.3f} |"
+                + f" | {statistics.mean(finals):.3f} ± {_sd(finals):.3f} |"
             )
     return summary
 
@@ -416,7 +423,7 @@ def report(args: argparse.Namespace, specs: list[dict], runs: dict) -> dict:
                 best_j.append(objective(grid[(a, s)], w))
                 learned.append(twin[(w, s)]["final_alpha"])
                 twin_j.append(objective(twin[(w, s)], w))
-            sd = statistics.stdev(best_j) if len(best_j) > 1 else 0.0
+            sd = _sd(best_j)
             close = [abs(x - a) <= step + 1e-9 for x, a in zip(learned, best_alpha)]
             good = [t - b <= sd for t, b in zip(twin_j, best_j)]
             print(
