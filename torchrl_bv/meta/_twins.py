@@ -438,7 +438,7 @@ class BatchedTwins(_TwinsBase):
         for sub, twin in zip(self._subs, self._copies):
             for name in ("input_normalizer", "target_normalizer"):
                 src, dst = getattr(sub, name), getattr(twin, name)
-                dst.set_statistics(*(self._double(t, 0, sub) for t in (src.loc, src.scale)))
+                dst.set_statistics(*(self._per_twin(t, 0, sub) for t in (src.loc, src.scale)))
 
     def parameters(self) -> list[nn.Parameter]:
         return list(self._leaves.values())
@@ -452,7 +452,7 @@ class BatchedTwins(_TwinsBase):
             for name, leaf in self._leaves.items()
         }
 
-    def _double(self, x: torch.Tensor, dim: int, model: GaussianWorldModel) -> torch.Tensor:
+    def _per_twin(self, x: torch.Tensor, dim: int, model: GaussianWorldModel) -> torch.Tensor:
         """``x`` for every twin: a new twin dim at ``dim`` (single agent), or the agents T times."""
         twins = self.num_twins
         x = x.unsqueeze(dim).expand(*x.shape[:dim], twins, *x.shape[dim:])
@@ -478,7 +478,7 @@ class BatchedTwins(_TwinsBase):
             keys = sub.tensor_keys
             lp = twin.log_prob(
                 *(
-                    self._double(batch.get(key), dim, sub)
+                    self._per_twin(batch.get(key), dim, sub)
                     for key in (keys.observation, keys.action, keys.next_observation)
                 )
             )

@@ -3,12 +3,14 @@
 The trainers of :mod:`torchrl_bv.meta` step stacked learners (twins, agents) with one
 optimiser; this module holds the rules.
 
-The twins are one parameter set with a leading dimension of 2 stepped by one optimiser, so
-that optimiser must be *element-wise*: its update of a stacked ``[2, ...]`` parameter must
-equal two independent updates of the ``[...]`` halves. t-Adam reduces over a whole tensor
-and is told so with ``stacked_dims=1``; the torch optimisers of :data:`ELEMENTWISE` update
-every element from its own gradient and state, with a scalar ``step`` count that both twins
-share (they always step together).
+The twins are one parameter set with a leading twin dimension (and an agent dimension for
+agent-batched models) stepped by one optimiser, so that optimiser must be *element-wise*:
+its update of a stacked ``[T, ...]`` parameter must equal ``T`` independent updates of the
+slices. t-Adam reduces over a whole tensor and is told how many leading dimensions index
+learners (``stacked_dims``); the torch optimisers of :data:`ELEMENTWISE` update every
+element from its own gradient and state, with a scalar ``step`` count that all twins share
+(they always step together). Copying one twin's state into another is the twins' own
+``copy(..., optimizer=...)`` (``torchrl_bv/meta/_twins.py``).
 
 Examples:
     >>> import torch
@@ -16,9 +18,8 @@ Examples:
     >>> opt = make_optimizer(torch.optim.Adam, [w], lr=0.1, kwargs={}, stacked=True)
     >>> w.grad = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
     >>> opt.step()
-    >>> copy_learner_state_(opt, 0, 1)
-    >>> torch.equal(opt.state[w]["exp_avg"][0], opt.state[w]["exp_avg"][1])
-    True
+    >>> opt.state[w]["exp_avg"][1].abs().sum().item()  # twin 1 had no gradient
+    0.0
 """
 
 from __future__ import annotations
@@ -36,7 +37,6 @@ from torchrl_bv.optim.tadam import TAdam
 __all__ = [
     "ELEMENTWISE",
     "check_optimizer_class",
-    "copy_learner_state_",
     "make_optimizer",
     "public_name",
 ]
@@ -125,28 +125,3 @@ def make_optimizer(
         raise ValueError(
             f"optimizer_kwargs: {public_name(optimizer_class)} refused {sorted(kwargs)} ({err})"
         ) from None
-
-
-@torch.no_grad()
-def copy_learner_state_(optimizer: Optimizer, src: int, dst: int) -> None:
-    """Overwrites twin ``dst``'s optimiser state with twin ``src``'s, in place.
-
-    For t-Adam this is :meth:`~torchrl_bv.optim.TAdam.copy_learner_`. For the torch
-    optimisers, every per-element state tensor (shaped like its stacked parameter) gets its
-    ``src`` slice copied into ``dst``; scalar entries (``step``, NAdam's ``mu_product``) are
-    shared by both twins already.
-    """
-    if isinstance(optimizer, TAdam):
-        optimizer.copy_learner_(src, dst)
-        return
-    for group in optimizer.param_groups:
-        for p in group["params"]:
-            for value in optimizer.state.get(p, {}).values():
-                if isinstance(value, torch.Tensor) and value.dim() >= 1:
-                    if value.shape != p.shape:
-                        raise ValueError(
-                            f"{type(optimizer).__name__} holds a state tensor of shape "
-                            f"{tuple(value.shape)} for a parameter of shape {tuple(p.shape)}; "
-                            "cannot copy one twin's state"
-                        )
-                    value[dst].copy_(value[src])
