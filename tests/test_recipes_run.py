@@ -12,7 +12,7 @@ from torchrl_bv.report import read_scalar_csv
 ENVS = ("lunar_lander", "predator_prey")
 METHODS = ("mean", "worst", "idmo", "spmo", "idmo_mo", "spmo_mo")
 FIXED_ALPHA = {"mean": 0.0, "worst": 1.0, "idmo": 0.5, "spmo": 0.5}
-TEST_KEYS = ("nll_mean", "nll_worst", "open_loop_nll_h1", "open_loop_nll_h10")
+TEST_KEYS = ("meta_objective", "nll_mean", "nll_worst", "open_loop_nll_h1", "open_loop_nll_h10")
 
 
 def _scalars(run_dir):

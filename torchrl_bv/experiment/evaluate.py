@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -24,6 +24,7 @@ def evaluate_test_split(
     horizons: Sequence[int] = (1, 10),
     num_sequences: int = 256,
     seed: int = 0,
+    objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
 ) -> dict[str, float | None]:
     """Raw NLL statistics of ``world_model`` on ``test`` (no utopia shift), in nats.
 
@@ -34,6 +35,10 @@ def evaluate_test_split(
     ``H`` steps ahead (``open_loop_nll_h1``: one step, ``open_loop_nll_h10``: ten steps, the
     first ``H - 1`` of them open loop), over ``num_sequences`` windows of ``H`` transitions
     (fewer if the split holds fewer; ``None`` if no test episode is long enough).
+
+    ``objectives`` adds one entry per callable ``(world_model, data) -> float`` under its
+    name, e.g. the run's meta-objective on the test split (``None`` where the split is too
+    small for it, e.g. an open-loop horizon longer than every test episode).
 
     Examples:
         >>> import torch
@@ -66,6 +71,12 @@ def evaluate_test_split(
                 k = min(int(num_sequences), available)
                 objective = OpenLoopNLL(int(h), shift="none", num_sequences=k, seed=seed)
                 results[key] = objective(world_model, test)
+            for name, extra in (objectives or {}).items():
+                try:
+                    results[name] = float(extra(world_model, test))
+                except ValueError as err:  # e.g. too few test windows for its horizon
+                    log.warning("%s: not computed on the test split (%s)", name, err)
+                    results[name] = None
     finally:
         world_model.train(was_training)
     return results

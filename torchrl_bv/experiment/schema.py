@@ -120,6 +120,7 @@ class TrainRunConfig:
     optimizer: Any = field(default_factory=dict)
     meta: MetaConfig = field(default_factory=MetaConfig)
     meta_objective: Any = field(default_factory=dict)
+    val_objectives: Any = field(default_factory=dict)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     resume: bool = False

@@ -44,6 +44,8 @@ __all__ = ["train_task", "IGNORED_ON_RESUME"]
 log = logging.getLogger(__name__)
 
 LOGGER_NAME = "train"  # CSV scalars in <run>/logs/train/scalars/<name>.csv
+# results.json "test" entry of the run's meta-objective (and f"{...}_{name}" of val_objectives)
+TEST_META_OBJECTIVE = "meta_objective"
 
 # Keys that may differ between a run and its resumption.
 IGNORED_ON_RESUME = ("resume", "threads", "train.progress")
@@ -206,6 +208,13 @@ def _train_locked(cfg: DictConfig, run_dir: RunDirectory) -> dict[str, Any]:
         horizons=list(cfg.eval.horizons),
         num_sequences=int(cfg.eval.num_sequences),
         seed=int(cfg.seed),
+        objectives={
+            TEST_META_OBJECTIVE: components["meta_objective"],
+            **{
+                f"{TEST_META_OBJECTIVE}_{name}": objective
+                for name, objective in components["val_objectives"].items()
+            },
+        },
     )
     divergence = check_divergence(model, splits.validation, history, test)
     results = {
@@ -349,6 +358,14 @@ def _build_components(
         ) from None
     loss = build("loss", cfg.loss, model)
     meta_objective = build("meta_objective", cfg.meta_objective)
+    tracked = cfg.get("val_objectives") or {}
+    if not hasattr(tracked, "items"):
+        raise ConfigError(
+            f"val_objectives: expected a mapping name -> meta-objective node, got {tracked!r}."
+        )
+    val_objectives = {
+        str(name): build(f"val_objectives.{name}", node) for name, node in tracked.items()
+    }
     model_optimizer = optimizers["optimizer"]
     common = {
         "lr": model_optimizer.lr,
@@ -357,6 +374,7 @@ def _build_components(
         "optimizer_kwargs": model_optimizer.kwargs,
         "seed": int(cfg.seed),
         "drop_last": bool(cfg.train.drop_last),
+        "val_objectives": val_objectives,
     }
     try:
         if cfg.method.meta:
@@ -390,7 +408,13 @@ def _build_components(
         if isinstance(err, ConfigError):
             raise
         raise ConfigError(f"trainer: {err}") from None
-    return {"model": model, "loss": loss, "meta_objective": meta_objective, "trainer": trainer}
+    return {
+        "model": model,
+        "loss": loss,
+        "meta_objective": meta_objective,
+        "val_objectives": val_objectives,
+        "trainer": trainer,
+    }
 
 
 def _fit(

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+import re
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
 from typing import Any
 
 import torch
@@ -45,6 +46,9 @@ class EpochLogKeys:
         val_meta: meta-objective of the kept model on the validation data.
         val_nll_mean: mean raw NLL of the kept model over the validation data.
         val_nll_worst: worst raw NLL of the kept model over the validation data.
+        train_mean_branch: share of the epoch's mini-batches (and model columns) on the
+            mean branch of a loss with a switch, SPMO's ``L_mean >= alpha L_worst``
+            (fixed-alpha trainer only; absent for losses without one).
     """
 
     epoch: str = "epoch"
@@ -61,6 +65,12 @@ class EpochLogKeys:
     val_meta: str = "val_meta"
     val_nll_mean: str = "val_nll_mean"
     val_nll_worst: str = "val_nll_worst"
+    train_mean_branch: str = "train_mean_branch"
+
+    @staticmethod
+    def tracked(name: str) -> str:
+        """Log name of a tracked validation objective (``val_objectives``), ``"val_<name>"``."""
+        return f"val_{name}"
 
     @staticmethod
     def mean(name: str) -> str:
@@ -82,6 +92,35 @@ class EpochLogKeys:
 
 
 LOG_KEYS = EpochLogKeys()
+
+
+_TRACKED_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def _check_val_objectives(
+    val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None,
+) -> dict[str, Callable[[nn.Module, TensorDictBase], float]]:
+    if val_objectives is None:
+        return {}
+    if not isinstance(val_objectives, Mapping):
+        raise ValueError(
+            f"val_objectives must be a mapping name -> callable, got {type(val_objectives)}"
+        )
+    reserved = {f.default for f in fields(EpochLogKeys)}
+    for name, objective in val_objectives.items():
+        if not isinstance(name, str) or not _TRACKED_NAME.fullmatch(name):
+            raise ValueError(
+                f"val_objectives: names must be letters, digits, '_', '.' or '-' (they name "
+                f"log files), got {name!r}"
+            )
+        if LOG_KEYS.tracked(name) in reserved:
+            raise ValueError(f"val_objectives: {name!r} would overwrite the statistic val_{name}")
+        if not callable(objective):
+            raise ValueError(
+                f"val_objectives[{name!r}] must be a callable (world_model, data) -> float, "
+                f"got {objective!r}"
+            )
+    return dict(val_objectives)
 
 
 def _positive_int(name: str, value: int) -> int:
@@ -124,6 +163,7 @@ class EpochTrainerBase(ABC):
         seed: int,
         drop_last: bool,
         val_statistics: bool,
+        val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
     ) -> None:
         if not isinstance(loss_module, LossModule) or not hasattr(loss_module, "world_model"):
             raise ValueError(
@@ -140,6 +180,7 @@ class EpochTrainerBase(ABC):
         for name, value in (("drop_last", drop_last), ("val_statistics", val_statistics)):
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
+        self.val_objectives = _check_val_objectives(val_objectives)
         self.loss_module = loss_module
         self.world_model: nn.Module = loss_module.world_model
         self.meta_objective = meta_objective
@@ -185,13 +226,17 @@ class EpochTrainerBase(ABC):
 
     # ------------------------------------------------------------ statistics
     def _validation_statistics(self, val_data: TensorDictBase | None) -> dict[str, float]:
-        if val_data is None or not self.val_statistics:
+        if val_data is None:
             return {}
-        mean, worst = nll_statistics(self.world_model, val_data)
-        return {
-            LOG_KEYS.val_nll_mean: float(mean.mean()),
-            LOG_KEYS.val_nll_worst: float(worst.mean()),
-        }
+        stats = {}
+        if self.val_statistics:
+            mean, worst = nll_statistics(self.world_model, val_data)
+            stats[LOG_KEYS.val_nll_mean] = float(mean.mean())
+            stats[LOG_KEYS.val_nll_worst] = float(worst.mean())
+        with torch.no_grad():
+            for name, objective in self.val_objectives.items():
+                stats[LOG_KEYS.tracked(name)] = float(objective(self.world_model, val_data))
+        return stats
 
     def _meta(self, val_data: TensorDictBase | None) -> float:
         if self.meta_objective is None or val_data is None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -48,6 +48,10 @@ class FixedAlphaTrainer(EpochTrainerBase):
         seed: seed of the batch order. Defaults to ``0``.
         drop_last: drop an incomplete last mini-batch. Defaults to ``False``.
         val_statistics: also log the validation NLL mean/worst.
+        val_objectives: more objectives ``(world_model, data) -> float`` of the model on the
+            validation data, logged each epoch as ``val_<name>`` (e.g. the meta-objective
+            at other ``w`` or ``H``, to compare runs under several objectives); they do not
+            influence training.
 
     Examples:
         >>> import torch
@@ -80,6 +84,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
         seed: int = 0,
         drop_last: bool = False,
         val_statistics: bool = True,
+        val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
     ) -> None:
         super().__init__(
             loss_module,
@@ -90,6 +95,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
             seed=seed,
             drop_last=drop_last,
             val_statistics=val_statistics,
+            val_objectives=val_objectives,
         )
         self.optimizer_class = check_optimizer_class(optimizer_class, stacked=False)
         self.optimizer = make_optimizer(
@@ -105,6 +111,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
     ) -> dict[str, float]:
         model, loss = self.world_model, self.loss_module
         mean_sum = worst_sum = None
+        branch = []
         batches = self.epoch_batches(train_data)
         for batch in batches:
             nll = -model.agent_log_prob(batch)
@@ -114,6 +121,9 @@ class FixedAlphaTrainer(EpochTrainerBase):
             self.optimizer.step()
             self.optimizer.zero_grad()
             mean, worst = column_stats(nll, mask)
+            on_mean = loss.mean_branch(nll.detach(), mask)
+            if on_mean is not None:
+                branch.append(on_mean)
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
         # A NaN/inf NLL of a valid sample in any batch makes the sum non-finite (checked
@@ -132,6 +142,8 @@ class FixedAlphaTrainer(EpochTrainerBase):
         for name in loss.coefficients:  # the loss's own coefficients (beta, q, ...)
             if name != "alpha":
                 stats[LOG_KEYS.mean(name)] = _coefficient(loss, name)
+        if branch:
+            stats[LOG_KEYS.train_mean_branch] = float(torch.stack(branch).mean())
         stats.update(self._validation_statistics(val_data))
         return stats
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -101,6 +101,10 @@ class TwinMetaOptimizer(EpochTrainerBase):
         seed: seed of the batch order and of the policy draws. Defaults to ``0``.
         drop_last: drop an incomplete last mini-batch. Defaults to ``False``.
         val_statistics: also log the kept model's validation NLL mean/worst.
+        val_objectives: more objectives ``(world_model, data) -> float`` of the kept model on the
+            validation data, logged each epoch as ``val_<name>`` (e.g. the meta-objective
+            at other ``w`` or ``H``, to compare runs under several objectives); they do not
+            influence training.
         vectorize: how the twins are stacked: ``"vmap"`` (any world model, through
             :func:`torch.vmap`), ``"batched"`` (``GaussianWorldModel`` or
             ``MultiGroupWorldModel``: the twins are extra agents of agent-batched copies of
@@ -151,6 +155,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         seed: int = 0,
         drop_last: bool = False,
         val_statistics: bool = True,
+        val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
         vectorize: str = "auto",
     ) -> None:
         if meta_objective is None:
@@ -164,6 +169,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
             seed=seed,
             drop_last=drop_last,
             val_statistics=val_statistics,
+            val_objectives=val_objectives,
         )
         declared = list(getattr(loss_module, "coefficients", {}))
         if not declared:

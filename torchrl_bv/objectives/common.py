@@ -385,6 +385,21 @@ class NLLLossBase:
         shifted, _ = F.utopia_shift(nll, mask, self.utopia)
         return self._scalarize(shifted, mask, **values).sum(-1)
 
+    def mean_branch(
+        self, nll: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> torch.Tensor | None:
+        """Share of the columns on the mean branch of the loss's switch, or None without one.
+
+        SPMO-type losses are a maximum of two terms; this is the fraction of columns where
+        the mean term wins (``L_mean >= alpha L_worst`` on the utopia-shifted losses, with
+        the loss's own coefficients), detached. Losses without a switch return ``None``.
+
+        Args:
+            nll (Tensor): ``[*B, M]`` raw per-sample NLL, as for :meth:`objective`.
+            mask (Tensor, optional): ``[*B, M]`` validity.
+        """
+        return None
+
     # Name used by docs/architecture.md; identical to :meth:`objective`.
     def loss_from_nll(
         self, nll: torch.Tensor, mask: torch.Tensor | None = None, **coefficients

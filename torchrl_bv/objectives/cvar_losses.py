@@ -192,3 +192,9 @@ class CVaRSPMOLoss(_CVaRMetrics, NLLLossBase, LossModule):
     def _scalarize(self, loss, mask, alpha, beta, q):
         mean, cvar = F.column_mean(loss, mask), F.column_cvar(loss, mask, q=q)
         return F.spmo(mean, cvar, alpha, beta)
+
+    def mean_branch(self, nll: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Share of columns with ``L_mean >= alpha CVaR_q`` (see the base class)."""
+        shifted, _ = F.utopia_shift(nll, mask, self.utopia)
+        mean, cvar = F.column_mean(shifted, mask), F.column_cvar(shifted, mask, q=self.q)
+        return F.spmo_mean_branch(mean, cvar, self.alpha)

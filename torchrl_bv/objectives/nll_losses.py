@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import torch
 from torch import nn
 from torchrl.objectives.common import LossModule
 
@@ -228,3 +229,18 @@ class SPMOLoss(NLLLossBase, LossModule):
 
     def _scalarize(self, loss, mask, alpha, beta):
         return F.spmo(F.column_mean(loss, mask), F.column_worst(loss, mask), alpha, beta)
+
+    def mean_branch(self, nll: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Share of columns with ``L_mean >= alpha L_worst`` (see the base class).
+
+        Examples:
+            >>> import torch
+            >>> from torchrl_bv.modules import GaussianWorldModel
+            >>> loss = SPMOLoss(GaussianWorldModel(2, 1), alpha=0.5)
+            >>> float(loss.mean_branch(torch.tensor([[0.0], [1.0], [2.0]])))  # 1 >= 0.5 * 2
+            1.0
+        """
+        shifted, _ = F.utopia_shift(nll, mask, self.utopia)
+        return F.spmo_mean_branch(
+            F.column_mean(shifted, mask), F.column_worst(shifted, mask), self.alpha
+        )

@@ -31,6 +31,11 @@ optimizer:                # world-model optimiser (swap it: optimizer._target_=t
   _target_: torchrl_bv.optim.TAdam  # t-Adam, Student-t robust Adam (Ilboudo et al., 2020), k_dof=1
   lr: 1.0e-4              # model learning rate
 
+# More objectives scored on the validation split each epoch, logged as val_<name> beside
+# val_meta; they do not influence training. The grid studies use them to score one fixed-alpha
+# run under every w and H, e.g. `+val_objectives.h10={_target_:torchrl_bv.meta.OpenLoopNLL,horizon:10}`.
+val_objectives: {}        # name -> meta-objective node (the _target_ form of meta_objective/)
+
 meta:                     # meta-optimisation of alpha (only used when method.meta is true)
   policy:                 # Beta meta-policy over alpha from a 1x100 ReLU network with a learned constant input
     _target_: torchrl_bv.meta.BetaMetaPolicy

@@ -1,0 +1,27 @@
+# @package _global_
+# Grid-search baseline, predator_prey: SPMO with a fixed alpha from 0 to 1 in steps of 0.1, 10 seeds
+# (110 runs). Each run is trained once and scored under every meta-objective of the reference
+# study: val_meta is eq. 17 at w = 0.5, and val_objectives logs eq. 17 at w = 0 and w = 1
+# (eq. 17 is linear in w, so the two give every w exactly) and the open-loop NLL at H = 1, 10.
+# `torchrl-bv report` groups these runs by alpha and draws them against the meta-optimised alpha.
+defaults:
+  - override /meta_objective: weighted
+val_objectives:           # scored on the validation split every epoch, logged as val_<name>
+  w0:                     # eq. 17 at w = 0: the mean validation loss
+    _target_: torchrl_bv.meta.WeightedMeanWorst
+    w: 0.0                # weight of the worst validation NLL
+  w1:                     # eq. 17 at w = 1: the worst validation loss
+    _target_: torchrl_bv.meta.WeightedMeanWorst
+    w: 1.0                # weight of the worst validation NLL
+  h1:                     # open-loop meta-objective at H = 1
+    _target_: torchrl_bv.meta.OpenLoopNLL
+    horizon: 1            # steps ahead
+  h10:                    # open-loop meta-objective at H = 10
+    _target_: torchrl_bv.meta.OpenLoopNLL
+    horizon: 10           # steps ahead
+hydra:
+  sweeper:
+    params:
+      recipe: predator_prey/spmo  # fixed-alpha SPMO
+      loss.alpha: 0.0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0  # the grid of alpha
+      seed: range(10)     # 10 seeds per alpha
