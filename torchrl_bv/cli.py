@@ -43,8 +43,8 @@ from torchrl_bv.environments import ENV_NAMES
 __all__ = ["main"]
 
 PROG = "torchrl-bv"
-COMMANDS = ("collect", "train", "sweep", "report")
-USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
+COMMANDS = ("collect", "train", "sweep", "tune", "report")
+USAGE = f"""usage: {PROG} {{collect,train,sweep,tune,report}} [ARGS...]
 
   collect ENV [key=value ...]   collect a dataset (ENV: {" | ".join(ENV_NAMES)});
                                 --out DIR, --size N, --seed S, --operator scripted|keyboard,
@@ -52,6 +52,9 @@ USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
   train [RUN_DIR] [key=value ...]
                                 train one model (RUN_DIR: continue that run)
   sweep [key=a,b ...]           Hydra multirun over the given grid (resumable)
+  tune DIR [--trials N ...] [key=value ...]
+                                Optuna (TPE + median pruner) over loss.alpha, one
+                                fixed-alpha run per trial (needs torchrl_bv[optuna])
   report DIR [--out OUT]        figures and tables of a run or sweep directory
 
 Run `{PROG} COMMAND --help` for the options of a command (Hydra's help for
@@ -63,6 +66,7 @@ _INTERRUPTED = {  # what Ctrl-C leaves behind, per command
     "train": "finished epochs are checkpointed, continue with resume=true",
     "sweep": "finished runs and epochs are kept, run the same sweep again to continue",
     "collect": "no dataset was written (it is written whole at the end), run it again",
+    "tune": "finished trials are kept, run the same command again to continue",
     "report": "the report was not completed, run it again",
 }
 
@@ -519,6 +523,84 @@ def _report(args: list[str]) -> int:
     return 0
 
 
+def _tune(args: list[str]) -> int:
+    import argparse
+
+    from torchrl_bv.experiment.tune import TuneSettings, tune
+
+    class Parser(argparse.ArgumentParser):
+        def error(self, message: str) -> None:  # one line, not the usage text
+            self.exit(
+                USER_ERROR_STATUS, f"{self.prog}: error: {message} (see {self.prog} --help)\n"
+            )
+
+    defaults = TuneSettings()
+    parser = Parser(
+        prog=f"{PROG} tune",
+        description="Optuna's TPE sampler and median pruner over one fixed loss coefficient: "
+        "every trial is a `torchrl-bv train` run (the key=value overrides) with the value "
+        "fixed, scored by the mean val_meta of its final epochs. Resumable.",
+    )
+    parser.add_argument("directory", help="study directory (optuna.db, trial_<n>/, tune.json)")
+    for flag, kind in (
+        ("trials", int),
+        ("param", str),
+        ("low", float),
+        ("high", float),
+        ("sampler_seed", int),
+        ("startup_trials", int),
+        ("warmup_epochs", int),
+        ("last_epochs", int),
+    ):
+        parser.add_argument(
+            f"--{flag.replace('_', '-')}",
+            type=kind,
+            default=getattr(defaults, flag),
+            help=f"(default: {getattr(defaults, flag)})",
+        )
+    ns, overrides = parser.parse_known_args(args)
+    for arg in overrides:
+        if arg.startswith("-") or "=" not in arg:
+            parser.error(f"unrecognised argument {arg!r}; training settings are key=value")
+    settings = TuneSettings(**{k: v for k, v in vars(ns).items() if k != "directory"})
+
+    def run_trial(trial_overrides, run_dir, callback):
+        from torchrl_bv.experiment.errors import RunDivergedError
+        from torchrl_bv.experiment.rundir import RunDirectory
+        from torchrl_bv.experiment.train import LOGGER_NAME, train_task
+        from torchrl_bv.report import read_scalar_csv
+        from torchrl_bv.trainers import scalars_dir
+
+        def task(cfg: Any) -> Any:
+            return _guard(lambda c: train_task(c, callbacks=[callback]), cfg)
+
+        hydra_args = [
+            *trial_overrides,
+            f"hydra.run.dir={hydra_quote(str(run_dir))}",
+            "resume=true",
+            "train.progress=false",
+        ]
+        try:
+            _run_hydra("train", "train", task, _train_args(hydra_args))
+        except _UserAbort as abort:
+            if not isinstance(abort.error, RunDivergedError):
+                raise
+        csv_file = scalars_dir(RunDirectory(run_dir).logs_dir, LOGGER_NAME) / "val_meta.csv"
+        return read_scalar_csv(csv_file)
+
+    summary = tune(ns.directory, overrides, run_trial, settings)
+    best = summary["best"]
+    where = Path(ns.directory) / "tune.json"
+    if best is None:
+        print(f"no trial finished with a finite score; see {where}")
+    else:
+        print(
+            f"best: {settings.param}={best[settings.param]:.6g}, val_meta={best['value']:.6g} "
+            f"(trial {best['number']}); {summary['model_epochs']} model-epochs; {where}"
+        )
+    return 0
+
+
 def _dispatch(argv: list[str]) -> int:
     command, args = argv[0], argv[1:]
     if command == "train":
@@ -527,6 +609,8 @@ def _dispatch(argv: list[str]) -> int:
         return _run_hydra("sweep", "train", _train_task, _sweep_args(args))
     if command == "collect":
         return _run_hydra("collect", "collect", _collect_task, _collect_args(args))
+    if command == "tune":
+        return _tune(args)
     return _report(args)
 
 

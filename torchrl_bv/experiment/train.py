@@ -26,6 +26,7 @@ import logging
 import math
 import shutil
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -130,27 +131,31 @@ def _split(cfg: DictConfig, dataset: Any) -> Any:
     return split_random(dataset.data, fractions=fractions, seed=int(cfg.split.seed))
 
 
-def train_task(cfg: DictConfig) -> dict[str, Any]:
+def train_task(
+    cfg: DictConfig, *, callbacks: Sequence[Callable[[int, dict[str, float]], None]] = ()
+) -> dict[str, Any]:
     """Runs one training run; returns the content of ``results.json``.
 
     ``threads`` sets torch's intra-op threads for the run only (restored afterwards, so
-    calling it in-process leaves the caller's setting alone).
+    calling it in-process leaves the caller's setting alone). ``callbacks`` are passed to
+    :func:`torchrl_bv.trainers.fit` (``f(epoch, stats)`` after every epoch), e.g. the
+    pruning of ``torchrl-bv tune``.
     """
     threads = torch.get_num_threads()
     try:
         if cfg.threads > 0:
             torch.set_num_threads(int(cfg.threads))
-        return _train(cfg)
+        return _train(cfg, callbacks)
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(cfg: DictConfig) -> dict[str, Any]:
+def _train(cfg: DictConfig, callbacks: Sequence[Callable]) -> dict[str, Any]:
     run_dir = RunDirectory(_output_dir())
     # Held for the whole run; refused (before anything is touched or cleaned up) while
     # another process trains here.
     with run_dir.lock():
-        return _train_locked(cfg, run_dir)
+        return _train_locked(cfg, run_dir, callbacks)
 
 
 def _write_hydra_record(cfg: DictConfig, run_dir: RunDirectory) -> None:
@@ -170,7 +175,9 @@ def _write_hydra_record(cfg: DictConfig, run_dir: RunDirectory) -> None:
     atomic_write_text(record / "hydra.yaml", OmegaConf.to_yaml({"hydra": hydra_cfg}))
 
 
-def _train_locked(cfg: DictConfig, run_dir: RunDirectory) -> dict[str, Any]:
+def _train_locked(
+    cfg: DictConfig, run_dir: RunDirectory, callbacks: Sequence[Callable]
+) -> dict[str, Any]:
     fresh = not run_dir.has_started() and not run_dir.is_finished()
     for leftover in run_dir.remove_leftovers():
         log.info("removed %s, left by an interrupted write", leftover)
@@ -199,7 +206,7 @@ def _train_locked(cfg: DictConfig, run_dir: RunDirectory) -> dict[str, Any]:
     if not run_dir.config_path.is_file():
         run_dir.write_config(cfg)
     start = time.perf_counter()
-    model, history = _fit(cfg, run_dir, splits, components)
+    model, history = _fit(cfg, run_dir, splits, components, callbacks)
     from torchrl_bv.experiment.evaluate import evaluate_test_split
 
     test = evaluate_test_split(
@@ -418,7 +425,11 @@ def _build_components(
 
 
 def _fit(
-    cfg: DictConfig, run_dir: RunDirectory, splits: Any, c: dict[str, Any]
+    cfg: DictConfig,
+    run_dir: RunDirectory,
+    splits: Any,
+    c: dict[str, Any],
+    callbacks: Sequence[Callable],
 ) -> tuple[Any, list[dict[str, float]]]:
     from torchrl_bv.trainers import fit
 
@@ -438,5 +449,6 @@ def _fit(
         resume=bool(cfg.resume),
         config=config,
         progress=bool(cfg.train.progress),
+        callbacks=callbacks,
     )
     return c["model"], history

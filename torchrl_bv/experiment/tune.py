@@ -1,0 +1,261 @@
+"""``torchrl-bv tune``: an Optuna search over a fixed loss coefficient, the baseline to the twins.
+
+What a user would otherwise run instead of meta-optimising alpha: Optuna's TPE sampler over
+one coefficient (``loss.alpha`` in [0, 1] by default), each trial a full ``torchrl-bv train``
+run with that value fixed, scored by its validation meta-objective (the mean of ``val_meta``
+over its final ``last_epochs`` epochs, lower is better), with Optuna's median pruner
+stopping trials whose ``val_meta`` falls behind the median of earlier trials at the same
+epoch.
+
+The study lives in ``DIR/optuna.db`` (SQLite), every trial in ``DIR/trial_<n>``, and
+``DIR/tune.json`` (rewritten atomically after every trial) lists the trials, their value,
+state, epochs trained and seconds, the best trial and the total cost in model-epochs.
+Running the same command again continues: finished trials are kept, a trial killed while
+it trained is resumed from its last checkpoint with the value it was given, and new
+trials are asked for until ``trials`` are finished. (The sampler's random state is not
+stored, so a resumed study draws other values than an uninterrupted one would.)
+
+Optuna is an optional dependency: ``pip install "torchrl_bv[optuna]"``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torchrl_bv.experiment.errors import ConfigError
+from torchrl_bv.files import atomic_write_text
+
+__all__ = ["TrialPruned", "TuneSettings", "tune"]
+
+log = logging.getLogger(__name__)
+
+STUDY_NAME = "torchrl-bv"
+STORAGE_FILE = "optuna.db"
+SUMMARY_FILE = "tune.json"
+VAL_META = "val_meta"  # the logged statistic that scores a trial (torchrl_bv.meta.LOG_KEYS)
+
+
+class TrialPruned(BaseException):  # noqa: N818 (Optuna's name for the same event)
+    """Raised in a trial's epoch callback when the median pruner stops it.
+
+    A ``BaseException`` so that it passes Hydra's ``run_job`` (which catches ``Exception``)
+    and the training loop's error handling unchanged, as ``KeyboardInterrupt`` does.
+    """
+
+    def __init__(self, epoch: int) -> None:
+        super().__init__(f"pruned after epoch {epoch}")
+        self.epoch = epoch
+
+
+@dataclass(frozen=True)
+class TuneSettings:
+    """Options of :func:`tune` (the ``--`` flags of ``torchrl-bv tune``).
+
+    Attributes:
+        trials: finished trials (complete, pruned or failed) to reach.
+        param: the config key searched, e.g. ``loss.alpha``.
+        low: lower end of the search interval.
+        high: upper end of the search interval.
+        sampler_seed: seed of the TPE sampler.
+        startup_trials: trials run to the end before the pruner may stop one
+            (``MedianPruner(n_startup_trials=...)``).
+        warmup_epochs: epochs of every trial before it may be pruned
+            (``MedianPruner(n_warmup_steps=...)``).
+        last_epochs: final epochs whose ``val_meta`` is averaged into a trial's value.
+    """
+
+    trials: int = 11
+    param: str = "loss.alpha"
+    low: float = 0.0
+    high: float = 1.0
+    sampler_seed: int = 0
+    startup_trials: int = 5
+    warmup_epochs: int = 10
+    last_epochs: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("trials", "last_epochs"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(
+                    f"--{name.replace('_', '-')}: expected an integer >= 1, got {value!r}."
+                )
+        for name in ("startup_trials", "warmup_epochs", "sampler_seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(
+                    f"--{name.replace('_', '-')}: expected an integer >= 0, got {value!r}."
+                )
+        if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
+            raise ConfigError(
+                "--low/--high: expected finite numbers with low < high, got "
+                f"{self.low}, {self.high}."
+            )
+        if not self.param or "=" in self.param:
+            raise ConfigError(
+                f"--param: expected a config key such as loss.alpha, got {self.param!r}."
+            )
+
+
+# run_trial(overrides, run_dir, epoch_callback) trains one run (raising TrialPruned from the
+# callback when pruned) and returns the run's per-epoch val_meta, {epoch: value}.
+TrialRunner = Callable[
+    [Sequence[str], Path, Callable[[int, dict[str, float]], None]], dict[int, float]
+]
+
+
+def _import_optuna() -> Any:
+    try:
+        import optuna
+    except ImportError:
+        raise ConfigError(
+            'torchrl-bv tune needs Optuna: pip install "torchrl_bv[optuna]" (optuna>=4,<6).'
+        ) from None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return optuna
+
+
+def _trial_row(trial: Any, param: str, directory: Path) -> dict[str, Any]:
+    return {
+        "number": trial.number,
+        "state": trial.state.name.lower(),
+        param: trial.params.get(param),
+        "value": trial.value if trial.value is not None else None,
+        "epochs": int(trial.user_attrs.get("epochs", 0)),
+        "seconds": float(trial.user_attrs.get("seconds", 0.0)),
+        "run_dir": str(directory / f"trial_{trial.number:03d}"),
+    }
+
+
+def _write_summary(
+    study: Any, settings: TuneSettings, directory: Path, overrides: Sequence[str]
+) -> dict:
+    rows = [_trial_row(t, settings.param, directory) for t in study.get_trials(deepcopy=False)]
+    complete = [r for r in rows if r["state"] == "complete" and r["value"] is not None]
+    best = min(complete, key=lambda r: r["value"]) if complete else None
+    summary = {
+        "param": settings.param,
+        "interval": [settings.low, settings.high],
+        "sampler": f"TPESampler(seed={settings.sampler_seed})",
+        "pruner": (
+            f"MedianPruner(n_startup_trials={settings.startup_trials}, "
+            f"n_warmup_steps={settings.warmup_epochs})"
+        ),
+        "score": f"mean {VAL_META} of the final {settings.last_epochs} epochs (lower is better)",
+        "overrides": list(overrides),
+        "trials": rows,
+        "best": best,
+        "model_epochs": sum(r["epochs"] for r in rows),
+        "seconds": sum(r["seconds"] for r in rows),
+    }
+    atomic_write_text(directory / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def tune(
+    directory: str | Path,
+    overrides: Sequence[str],
+    run_trial: TrialRunner,
+    settings: TuneSettings = TuneSettings(),
+) -> dict[str, Any]:
+    """Runs (or continues) the Optuna study of ``directory``; returns the ``tune.json`` content.
+
+    Args:
+        directory: where the study, its trials and ``tune.json`` are kept.
+        overrides: the ``torchrl-bv train`` overrides shared by every trial (recipe, data,
+            seed, meta-objective, ...).
+        run_trial: trains one trial, ``(overrides, run_dir, epoch_callback) -> {epoch:
+            val_meta}``; the CLI runs ``torchrl-bv train`` in-process.
+        settings: the search and pruning options.
+
+    Examples:
+        >>> import tempfile
+        >>> def run_trial(overrides, run_dir, callback):  # a stand-in for a training run
+        ...     alpha = float(overrides[-1].split("=")[1])
+        ...     curve = {}
+        ...     for epoch in range(12):
+        ...         curve[epoch] = (alpha - 0.3) ** 2 + 1.0 / (epoch + 1)
+        ...         callback(epoch, {"val_meta": curve[epoch]})
+        ...     return curve
+        >>> out = tune(tempfile.mkdtemp(), ["seed=0"], run_trial, TuneSettings(trials=8))
+        >>> len([t for t in out["trials"] if t["state"] in ("complete", "pruned")])
+        8
+        >>> abs(out["best"]["loss.alpha"] - 0.3) < 0.3
+        True
+    """
+    optuna = _import_optuna()
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    study = optuna.create_study(
+        study_name=STUDY_NAME,
+        storage=f"sqlite:///{(directory / STORAGE_FILE).resolve()}",
+        load_if_exists=True,
+        direction="minimize",
+        sampler=optuna.samplers.TPESampler(seed=settings.sampler_seed),
+        pruner=optuna.pruners.MedianPruner(
+            n_startup_trials=settings.startup_trials, n_warmup_steps=settings.warmup_epochs
+        ),
+    )
+    recorded = study.user_attrs.get("overrides")
+    if recorded is None:
+        study.set_user_attr("overrides", list(overrides))
+    elif list(recorded) != list(overrides):
+        raise ConfigError(
+            f"{directory}: holds a study of other overrides ({' '.join(recorded)}); use the "
+            "same overrides or another directory."
+        )
+    states = optuna.trial.TrialState
+
+    def finished() -> int:  # a failed trial counts too, or a study of failures never ends
+        done = (states.COMPLETE, states.PRUNED, states.FAIL)
+        return len(study.get_trials(deepcopy=False, states=done))
+
+    # Trials a killed process left RUNNING are resumed with their value; then new ones.
+    pending = [
+        optuna.trial.Trial(study, t._trial_id)
+        for t in study.get_trials(deepcopy=False, states=(states.RUNNING,))
+    ]
+    while finished() < settings.trials:
+        trial = pending.pop(0) if pending else study.ask()
+        value = trial.suggest_float(settings.param, settings.low, settings.high)
+        run_dir = directory / f"trial_{trial.number:03d}"
+
+        def report(epoch: int, stats: dict[str, float], trial: Any = trial) -> None:
+            score = stats.get(VAL_META, math.nan)
+            if math.isfinite(score):
+                trial.report(score, epoch)
+            if trial.should_prune():
+                raise TrialPruned(epoch)
+
+        start = time.perf_counter()
+        try:
+            curve = run_trial([*overrides, f"{settings.param}={value!r}"], run_dir, report)
+        except TrialPruned as pruned:
+            trial.set_user_attr("epochs", pruned.epoch + 1)
+            trial.set_user_attr("seconds", time.perf_counter() - start)
+            study.tell(trial, state=states.PRUNED)
+            print(
+                f"trial {trial.number}: {settings.param}={value:.4g} pruned at epoch {pruned.epoch}"
+            )
+        else:
+            tail = [curve[k] for k in sorted(curve)[-settings.last_epochs :]]
+            score = sum(tail) / len(tail) if tail else math.nan
+            trial.set_user_attr("epochs", len(curve))
+            trial.set_user_attr("seconds", time.perf_counter() - start)
+            if math.isfinite(score):
+                study.tell(trial, score)
+                print(f"trial {trial.number}: {settings.param}={value:.4g} {VAL_META}={score:.6g}")
+            else:
+                study.tell(trial, state=states.FAIL)
+                print(
+                    f"trial {trial.number}: {settings.param}={value:.4g} failed (non-finite score)"
+                )
+        _write_summary(study, settings, directory, overrides)
+    return _write_summary(study, settings, directory, overrides)
