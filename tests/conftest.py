@@ -25,6 +25,7 @@ def make_fake_run(
     seed: int = 0,
     scalars: dict[str, list[float]] | None = None,
     test: dict[str, float] | None = None,
+    extra_cfg: dict | None = None,
 ) -> Path:
     """A run directory as ``torchrl-bv train`` writes it, logged with torchrl's CSVLogger."""
     from torchrl.record.loggers.csv import CSVLogger
@@ -39,6 +40,7 @@ def make_fake_run(
         "method": {"name": label.split("+")[0].lower(), "label": label, "meta": meta},
         "seed": seed,
         "meta_objective": meta_objective,
+        **(extra_cfg or {}),
     }
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
     logger = CSVLogger(exp_name="train", log_dir=str(run_dir / "logs"))

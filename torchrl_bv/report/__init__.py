@@ -25,7 +25,14 @@ from pathlib import Path
 
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.files import atomic_write_text
-from torchrl_bv.report.figures import alpha_curves, alpha_vs_w, box_plots, metric_bars
+from torchrl_bv.report.figures import (
+    alpha_curves,
+    alpha_vs_w,
+    box_plots,
+    branch_shares,
+    metric_bars,
+)
+from torchrl_bv.report.grid import grid_figure, grid_panels, grid_table
 from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import (
@@ -48,7 +55,14 @@ __all__ = [
 ]
 
 
-_FIGURE_PREFIXES = ("alpha_vs_w", "alpha_curves", "boxplots", "test_metrics")
+_FIGURE_PREFIXES = (
+    "alpha_vs_w",
+    "alpha_curves",
+    "boxplots",
+    "test_metrics",
+    "grid",
+    "branch_share",
+)
 
 
 def _json_number(x: float) -> float | None:
@@ -105,11 +119,14 @@ def make_report(
     conditions = summarise(group_runs(r for r in runs if r.divergence is None), last_epochs)
     test_keys = [(title, "test/" + key) for title, key in TEST_METRICS]
 
+    panels = grid_panels(conditions, last_epochs)
     figures = [
         *alpha_vs_w(conditions, out, last_epochs),
         *alpha_curves(conditions, out),
         *box_plots(conditions, out, last_epochs),
         *metric_bars(conditions, out, test_keys),
+        *[grid_figure(panel, out, last_epochs) for panel in panels],
+        *branch_shares(conditions, out, last_epochs),
     ]
     finished = sum(r.results is not None for r in runs)
     lines = [
@@ -130,6 +147,19 @@ def make_report(
         f"## Validation, mean of the final {last_epochs} epochs of each run",
         "",
         markdown_table(conditions, VALIDATION_METRICS),
+        *(
+            [
+                "## Grid search over fixed alpha against the meta-optimiser",
+                "",
+                "Fixed-alpha runs scored under the meta-objective of the meta-optimised runs "
+                f"(validation: mean of the final {last_epochs} epochs; test: final model), "
+                "mean ± 95% CI over seeds; lower is better.",
+                "",
+                *[grid_table(panel, last_epochs) for panel in panels],
+            ]
+            if panels
+            else []
+        ),
         "## Figures",
         "",
         *[f"![{p.stem}]({p.name})" for p in figures],

@@ -19,7 +19,7 @@ from torchrl_bv.files import atomic_write
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import Condition
 
-__all__ = ["alpha_curves", "alpha_vs_w", "box_plots", "metric_bars"]
+__all__ = ["alpha_curves", "alpha_vs_w", "box_plots", "branch_shares", "metric_bars"]
 
 _NLL_UNIT = "NLL (nats)"
 _BOX_METRICS = (
@@ -202,4 +202,58 @@ def metric_bars(
         fig.suptitle(f"{env}: test-split NLL of the final models ({spread}; lower is better)")
         fig.tight_layout()
         paths.append(_save(fig, out_dir / f"test_metrics_{_slug(env)}.png"))
+    return paths
+
+
+def branch_shares(conditions: Sequence[Condition], out_dir: Path, last_epochs: int) -> list[Path]:
+    """SPMO's mean-branch share of the training mini-batches against the fixed alpha.
+
+    One figure per environment with fixed-alpha conditions that logged
+    ``train_mean_branch``: the share of mini-batches (and model columns) where
+    ``L_mean >= alpha L_worst``, in the first epoch and in the final ``last_epochs``;
+    one minus it is the share on the worst branch.
+    """
+    paths = []
+    by_env: dict[str, dict[str, list[Condition]]] = defaultdict(lambda: defaultdict(list))
+    for cond in conditions:
+        if cond.alpha is not None and any(r.scalars.get("train_mean_branch") for r in cond.runs):
+            by_env[cond.env][cond.family].append(cond)
+    for env, families in by_env.items():
+        fig = Figure(figsize=(6.4, 4.4))
+        ax = fig.add_subplot()
+        for family, conds in sorted(families.items()):
+            conds.sort(key=lambda c: c.alpha)
+            alphas = [c.alpha for c in conds]
+            for which, label, style in (("first", "first epoch", "--"), ("last", "final", "-")):
+                stats = []
+                for c in conds:
+                    per_run = []
+                    for r in c.runs:
+                        series = r.scalars.get("train_mean_branch", {})
+                        if not series:
+                            continue
+                        if which == "first":
+                            per_run.append(series[min(series)])
+                        else:
+                            tail = r.last("train_mean_branch", last_epochs)
+                            per_run.append(sum(tail) / len(tail))
+                    stats.append(mean_ci95(per_run))
+                means = [s[0] for s in stats]
+                half = [0.0 if math.isnan(s[1]) else s[1] for s in stats]
+                name = f"{family}, {label}" + (f" {last_epochs} epochs" if which == "last" else "")
+                ax.errorbar(
+                    alphas, means, yerr=half, linestyle=style, marker="o", capsize=3, label=name
+                )
+        ax.set_title(f"{env}: SPMO mini-batches on the mean branch (L_mean >= alpha L_worst)")
+        ax.set_xlabel("fixed alpha (unitless)")
+        ax.set_ylabel("share of mini-batches on the mean branch (0-1)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+        ax.legend(
+            title="mean, 95% CI over seeds; 1 - share: worst branch",
+            title_fontsize="small",
+            fontsize="small",
+        )
+        fig.tight_layout()
+        paths.append(_save(fig, out_dir / f"branch_share_{_slug(env)}.png"))
     return paths

@@ -14,7 +14,10 @@ from omegaconf import OmegaConf
 from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.experiment.rundir import CONFIG_FILE, LOGS_DIR, RESULTS_FILE
 
-__all__ = ["RunRecord", "find_runs", "load_run", "read_scalar_csv"]
+__all__ = ["DEFAULT_META_LR", "RunRecord", "find_runs", "load_run", "read_scalar_csv"]
+
+# The recipes' meta lr (train.yaml): runs at another value form conditions of their own.
+DEFAULT_META_LR = 1.0e-4
 
 
 def read_scalar_csv(path: str | Path) -> dict[int, float]:
@@ -61,13 +64,19 @@ class RunRecord:
     Attributes:
         path (Path): the run directory.
         env (str): environment id (``lunar_lander``, ``predator_prey``).
-        method (str): method label (``Mean``, ``SPMO+MO``, ...).
+        method (str): the condition's method label: the recipe's (``Mean``, ``SPMO+MO``,
+            ...), with the fixed alpha of a fixed-alpha run (``SPMO alpha=0.3``) and a
+            meta lr other than the recipes' default (``SPMO+MO frozen`` for 0,
+            ``SPMO+MO meta-lr=0.001``), so that such runs form conditions of their own.
         meta (bool): whether alpha was meta-optimised.
         setting (str): meta-objective label (``w=0.5``, ``H=10``).
         meta_objective (dict): the meta-objective node of the config.
         seed (int): the run's seed.
         scalars (dict): metric name -> {epoch: value}.
         results (dict or None): ``results.json`` (None while unfinished).
+        family (str): the recipe's method label (``SPMO``, ``SPMO+MO``).
+        alpha (float or None): the fixed alpha of a fixed-alpha run of a loss that has one.
+        val_objectives (dict): the run's tracked validation objectives (config nodes).
     """
 
     path: Path
@@ -79,6 +88,12 @@ class RunRecord:
     seed: int
     scalars: dict[str, dict[int, float]] = field(default_factory=dict)
     results: dict[str, Any] | None = None
+    family: str = ""
+    alpha: float | None = None
+    val_objectives: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.family = self.family or self.method
 
     @property
     def w(self) -> float | None:
@@ -118,16 +133,30 @@ def load_run(path: str | Path) -> RunRecord:
     assert isinstance(cfg, dict)
     try:
         method = cfg["method"]
+        family, meta = str(method["label"]), bool(method["meta"])
+        alpha = (cfg.get("loss") or {}).get("alpha")
+        alpha = None if meta or alpha is None else float(alpha)
+        meta_lr = float(((cfg.get("meta") or {}).get("optimizer") or {}).get("lr", DEFAULT_META_LR))
+        label = family
+        if alpha is not None:
+            label = f"{family} alpha={alpha:g}"
+        elif meta and meta_lr == 0.0:
+            label = f"{family} frozen"
+        elif meta and meta_lr != DEFAULT_META_LR:
+            label = f"{family} meta-lr={meta_lr:g}"
         record = RunRecord(
             path=path,
             env=str(cfg["env"]),
-            method=str(method["label"]),
-            meta=bool(method["meta"]),
+            method=label,
+            meta=meta,
             setting=_setting(cfg.get("meta_objective") or {}),
             meta_objective=dict(cfg.get("meta_objective") or {}),
             seed=int(cfg["seed"]),
+            family=family,
+            alpha=alpha,
+            val_objectives={str(k): dict(v) for k, v in (cfg.get("val_objectives") or {}).items()},
         )
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise RunDirectoryError(f"{cfg_file}: not a torchrl-bv run config ({err}).") from None
     for csv_file in sorted((path / LOGS_DIR).rglob("scalars/*.csv")):
         record.scalars[csv_file.stem] = read_scalar_csv(csv_file)

@@ -25,6 +25,7 @@ VALIDATION_METRICS: tuple[tuple[str, str], ...] = (
     ("val meta-objective", "val_meta"),
     ("val mean NLL", "val_nll_mean"),
     ("val worst NLL", "val_nll_worst"),
+    ("train mean-branch share", "train_mean_branch"),
 )
 # (column title, results.json "test" entry).
 TEST_METRICS: tuple[tuple[str, str], ...] = (
@@ -50,6 +51,16 @@ class Condition:
         """``method (setting)``, as in the figures."""
         return f"{self.method} ({self.setting})"
 
+    @property
+    def family(self) -> str:
+        """The recipe's method label, without the fixed alpha or meta-lr variant."""
+        return self.runs[0].family
+
+    @property
+    def alpha(self) -> float | None:
+        """The fixed alpha of a fixed-alpha condition (None otherwise)."""
+        return self.runs[0].alpha
+
 
 def _setting_order(setting: str) -> tuple[str, float]:
     name, _, value = setting.partition("=")
@@ -68,7 +79,14 @@ def group_runs(runs: Iterable[RunRecord]) -> list[Condition]:
     method_order = {"Mean": 0, "Worst": 1, "IDMO": 2, "SPMO": 3, "IDMO+MO": 4, "SPMO+MO": 5}
     return sorted(
         groups.values(),
-        key=lambda c: (c.env, method_order.get(c.method, 9), c.method, _setting_order(c.setting)),
+        key=lambda c: (
+            c.env,
+            method_order.get(c.family, 9),
+            c.family,
+            -1.0 if c.alpha is None else c.alpha,
+            c.method,
+            _setting_order(c.setting),
+        ),
     )
 
 

@@ -1,0 +1,264 @@
+"""What the reference study and its baselines rely on: tracked validation objectives, the
+SPMO branch share, `torchrl-bv tune` (Optuna) and the report's grid view."""
+
+import json
+import math
+
+import optuna
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+
+from torchrl_bv.experiment.tune import TuneSettings, tune
+from torchrl_bv.meta import FixedAlphaTrainer, OpenLoopNLL, TwinMetaOptimizer, WeightedMeanWorst
+from torchrl_bv.modules import GaussianWorldModel
+from torchrl_bv.objectives import CVaRSPMOLoss, IDMOLoss, MeanNLLLoss, SPMOLoss
+from torchrl_bv.report import find_runs, make_report
+from torchrl_bv.report.grid import grid_panels, score
+from torchrl_bv.report.runs import DEFAULT_META_LR
+from torchrl_bv.report.summary import group_runs, summarise
+
+
+def _transitions(n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs, act = torch.randn(n, 2, generator=g), torch.randn(n, 1, generator=g)
+    nxt = TensorDict(observation=0.9 * obs + 0.1 * act, batch_size=[n])
+    return TensorDict(observation=obs, action=act, next=nxt, batch_size=[n])
+
+
+# ------------------------------------------------------------- tracked validation objectives
+
+
+@pytest.mark.parametrize("trainer_class", [FixedAlphaTrainer, TwinMetaOptimizer])
+def test_tracked_objectives_are_the_objectives_of_the_kept_model(trainer_class):
+    train, val = _transitions(128), _transitions(48, seed=1)
+    torch.manual_seed(0)
+    model = GaussianWorldModel(2, 1, hidden_sizes=(8,)).fit_normalizer(train)
+    tracked = {"w0": WeightedMeanWorst(0.0), "w1": WeightedMeanWorst(1.0)}
+    trainer = trainer_class(
+        IDMOLoss(model), WeightedMeanWorst(0.3), lr=1e-3, val_objectives=tracked
+    )
+    stats = trainer.train_epoch(train, val)
+    with torch.no_grad():
+        for name, objective in tracked.items():
+            torch.testing.assert_close(stats[f"val_{name}"], float(objective(model, val)))
+        # eq. 17 is linear in w for a given model: the report rebuilds any w from w = 0, 1
+        torch.testing.assert_close(
+            stats["val_meta"], 0.7 * stats["val_w0"] + 0.3 * stats["val_w1"], rtol=1e-5, atol=1e-4
+        )
+
+
+def test_tracked_objective_names_are_checked():
+    model = GaussianWorldModel(2, 1, hidden_sizes=(8,))
+    with pytest.raises(ValueError, match="would overwrite the statistic val_meta"):
+        FixedAlphaTrainer(MeanNLLLoss(model), val_objectives={"meta": WeightedMeanWorst(0.5)})
+    with pytest.raises(ValueError, match=r"val_objectives\['h'\] must be a callable"):
+        FixedAlphaTrainer(MeanNLLLoss(model), val_objectives={"h": 3})
+    with pytest.raises(ValueError, match="names must be letters"):
+        FixedAlphaTrainer(MeanNLLLoss(model), val_objectives={"a/b": WeightedMeanWorst(0.5)})
+
+
+# ------------------------------------------------------------------- SPMO branch share
+
+
+def test_mean_branch_by_hand():
+    model = GaussianWorldModel(2, 1)
+    # one column, shifted by its minimum 1: l = (0, 1, 5), L_mean = 2, L_worst = 5
+    nll = torch.tensor([[1.0], [2.0], [6.0]])
+    assert float(SPMOLoss(model, alpha=0.4).mean_branch(nll)) == 1.0  # 2 >= 0.4 * 5
+    assert float(SPMOLoss(model, alpha=0.41).mean_branch(nll)) == 0.0  # 2 < 2.05
+    mask = torch.tensor([[True], [True], [False]])  # l = (0, 1): L_mean 0.5, L_worst 1
+    assert float(SPMOLoss(model, alpha=0.5).mean_branch(nll, mask)) == 1.0
+    assert float(SPMOLoss(model, alpha=0.6).mean_branch(nll, mask)) == 0.0
+    assert MeanNLLLoss(model).mean_branch(nll) is None
+    assert IDMOLoss(model).mean_branch(nll) is None
+    # CVaR at q = 1/3 of (0, 1, 5) is 5: the same switch as SPMO here
+    assert float(CVaRSPMOLoss(model, alpha=0.4, q=1 / 3).mean_branch(nll)) == 1.0
+
+
+@pytest.mark.parametrize("alpha,share", [(0.0, 1.0), (1.0, 0.0)])
+def test_fixed_trainer_logs_the_branch_share(alpha, share):
+    train = _transitions(256)
+    model = GaussianWorldModel(2, 1, hidden_sizes=(8,)).fit_normalizer(train)
+    stats = FixedAlphaTrainer(SPMOLoss(model, alpha=alpha), batch_size=32).train_epoch(train)
+    # alpha = 0: max(L_mean, 0) is always the mean; alpha = 1: L_worst > L_mean in every batch
+    assert stats["train_mean_branch"] == share
+    stats = FixedAlphaTrainer(IDMOLoss(model), batch_size=32).train_epoch(train)
+    assert "train_mean_branch" not in stats
+
+
+# ------------------------------------------------------------------------ torchrl-bv tune
+
+
+def _quadratic_runner(calls):
+    def run_trial(overrides, run_dir, callback):
+        alpha = float(overrides[-1].split("=", 1)[1])
+        calls.append(alpha)
+        curve = {}
+        for epoch in range(6):
+            curve[epoch] = (alpha - 0.7) ** 2 + 1.0 / (epoch + 1)
+            callback(epoch, {"val_meta": curve[epoch]})
+        return curve
+
+    return run_trial
+
+
+def test_tune_counts_prunes_and_resumes(tmp_path):
+    calls = []
+    settings = TuneSettings(trials=6, startup_trials=2, warmup_epochs=1, last_epochs=2)
+    out = tune(tmp_path, ["seed=0"], _quadratic_runner(calls), settings)
+    states = [t["state"] for t in out["trials"]]
+    assert len(states) == 6 and set(states) <= {"complete", "pruned"}
+    complete = [t for t in out["trials"] if t["state"] == "complete"]
+    best = min(complete, key=lambda t: t["value"])
+    assert out["best"]["number"] == best["number"]
+    a = best["loss.alpha"]  # value = mean of the last 2 epochs of the curve
+    assert best["value"] == pytest.approx((a - 0.7) ** 2 + (1 / 5 + 1 / 6) / 2)
+    assert out["model_epochs"] == sum(t["epochs"] for t in out["trials"])
+    assert all(t["epochs"] == 6 for t in complete)
+    assert json.loads((tmp_path / "tune.json").read_text()) == out
+    # the same command again: nothing left to run
+    assert tune(tmp_path, ["seed=0"], _quadratic_runner(calls), settings)["trials"] == out["trials"]
+    assert len(calls) == 6
+    with pytest.raises(Exception, match="holds a study of other overrides"):
+        tune(tmp_path, ["seed=1"], _quadratic_runner(calls), settings)
+
+
+def test_tune_resumes_a_trial_left_running_with_its_value(tmp_path):
+    study = optuna.create_study(
+        study_name="torchrl-bv", storage=f"sqlite:///{tmp_path / 'optuna.db'}"
+    )
+    study.set_user_attr("overrides", ["seed=0"])
+    killed = study.ask()
+    killed.suggest_float("loss.alpha", 0.0, 1.0)  # the killed process had drawn this
+    drawn = killed.params["loss.alpha"]
+    calls = []
+    out = tune(tmp_path, ["seed=0"], _quadratic_runner(calls), TuneSettings(trials=2))
+    assert calls[0] == drawn and len(calls) == 2
+    assert out["trials"][0]["state"] == "complete" and out["trials"][0]["loss.alpha"] == drawn
+
+
+def test_tune_cli_on_a_smoke_dataset(cli, datasets, tmp_path):
+    args = [
+        "tune",
+        tmp_path / "tune",
+        "--trials",
+        "2",
+        "recipe=lunar_lander/spmo",
+        f"dataset.path={datasets['lunar_lander']}",
+        "profile=smoke",
+    ]
+    status, out, err = cli(*args)
+    assert status == 0, err
+    summary = json.loads((tmp_path / "tune" / "tune.json").read_text())
+    assert [t["state"] for t in summary["trials"]] == ["complete", "complete"]
+    for trial in summary["trials"]:
+        run = tmp_path / "tune" / f"trial_{trial['number']:03d}"
+        cfg = OmegaConf.load(run / "config.yaml")
+        assert cfg.loss.alpha == pytest.approx(trial["loss.alpha"])
+        val_meta = [
+            float(line.split(",")[1])
+            for line in (run / "logs/train/scalars/val_meta.csv").read_text().split()
+        ]
+        assert trial["value"] == pytest.approx(sum(val_meta[-5:]) / len(val_meta[-5:]))
+    assert f"best: loss.alpha={summary['best']['loss.alpha']:.6g}" in out
+    status, _, err = cli(*args[:3], "3", *args[4:])  # one more trial, the same overrides
+    assert status == 0, err
+    summary = json.loads((tmp_path / "tune" / "tune.json").read_text())
+    assert len(summary["trials"]) == 3
+    status, _, err = cli("tune", tmp_path / "tune", "--trials", "3", "recipe=lunar_lander/mean")
+    assert status == 2 and "holds a study of other overrides" in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def _grid_runs(tmp_path, fake_run_factory):
+    tracked = {
+        "w0": {"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 0.0},
+        "w1": {"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 1.0},
+    }
+    for seed in (0, 1):
+        for alpha in (0.0, 0.5, 1.0):
+            j0, j1 = 1.0 + alpha + seed, 5.0 - 2 * alpha + seed  # eq. 17 at w = 0 and 1
+            fake_run_factory(
+                tmp_path / f"grid/a{alpha}_s{seed}",
+                label="SPMO",
+                meta=False,
+                w=0.5,
+                seed=seed,
+                scalars={
+                    "val_meta": [0.5 * (j0 + j1)] * 3,
+                    "val_w0": [j0] * 3,
+                    "val_w1": [j1] * 3,
+                    "train_mean_branch": [1 - alpha] * 3,
+                },
+                test={
+                    "meta_objective": 0.5 * (j0 + j1),
+                    "meta_objective_w0": j0,
+                    "meta_objective_w1": j1,
+                },
+                extra_cfg={"loss": {"alpha": alpha}, "val_objectives": tracked},
+            )
+        for lr, name in ((DEFAULT_META_LR, "mo"), (0.0, "frozen")):
+            fake_run_factory(
+                tmp_path / f"{name}/s{seed}",
+                label="SPMO+MO",
+                w=0.25,
+                seed=seed,
+                scalars={"alpha_mean": [0.6] * 3, "val_meta": [2.0 + seed] * 3},
+                test={"meta_objective": 2.5 + seed},
+                extra_cfg={"meta": {"optimizer": {"lr": lr}}, "loss": {"alpha": 0.5}},
+            )
+    return tmp_path
+
+
+def test_report_groups_fixed_alpha_runs_by_alpha_and_scores_them_at_any_w(
+    tmp_path, fake_run_factory
+):
+    root = _grid_runs(tmp_path, fake_run_factory)
+    conditions = summarise(group_runs(find_runs(root)), last_epochs=2)
+    names = [c.method for c in conditions]
+    assert names == ["SPMO alpha=0", "SPMO alpha=0.5", "SPMO alpha=1", "SPMO+MO", "SPMO+MO frozen"]
+    assert all(len(c.runs) == 2 for c in conditions)
+    run = next(r for r in find_runs(root) if r.alpha == 0.5 and r.seed == 1)
+    # w = 0.25 from the tracked w = 0 and w = 1: 0.75 * 2.5 + 0.25 * 5.0
+    assert score(run, ("w", 0.25, "utopia"), "val") == pytest.approx(0.75 * 2.5 + 0.25 * 5.0)
+    assert score(run, ("w", 0.25, "utopia"), "test") == pytest.approx(0.75 * 2.5 + 0.25 * 5.0)
+    assert math.isnan(score(run, ("w", 0.25, "none"), "val"))  # another shift: not scorable
+    assert math.isnan(score(run, ("H", 10.0, "utopia"), "val"))
+    (panel,) = grid_panels(conditions, last_epochs=2)
+    assert panel.setting == "w=0.25" and [c.method for c, *_ in panel.meta] == [
+        "SPMO+MO",
+        "SPMO+MO frozen",
+    ]
+    alphas = [p[0] for p in panel.grid["SPMO"]]
+    means = [p[1][0] for p in panel.grid["SPMO"]]
+    expected = [0.75 * (1 + a + 0.5) + 0.25 * (5 - 2 * a + 0.5) for a in alphas]
+    assert alphas == [0.0, 0.5, 1.0] and means == pytest.approx(expected)
+    out = make_report(root, last_epochs=2)
+    text = (out / "report.md").read_text()
+    assert "## Grid search over fixed alpha" in text
+    assert "| SPMO grid's best alpha per seed | 2 | 0: 0, 1: 0 |" in text
+    assert (out / "grid_lunar_lander_w_0_25.png").is_file()
+    assert (out / "branch_share_lunar_lander.png").is_file()
+
+
+def test_default_meta_lr_is_the_recipes():
+    from importlib.resources import files
+
+    train = OmegaConf.load(files("torchrl_bv.recipes") / "train.yaml")
+    assert train.meta.optimizer.lr == DEFAULT_META_LR
+
+
+def test_open_loop_tracked_objective_matches_a_direct_call():
+    from torchrl_bv.data.synthetic import example_transitions
+
+    data = example_transitions(num_episodes=4, episode_length=20)
+    model = GaussianWorldModel(8, 2, hidden_sizes=(8,)).fit_normalizer(data)
+    objective = OpenLoopNLL(1, num_sequences=16)
+    trainer = FixedAlphaTrainer(MeanNLLLoss(model), val_objectives={"h1": objective})
+    stats = trainer.train_epoch(data, data)
+    with torch.no_grad():
+        assert stats["val_h1"] == pytest.approx(float(objective(model, data)))
