@@ -262,3 +262,67 @@ def test_open_loop_tracked_objective_matches_a_direct_call():
     stats = trainer.train_epoch(data, data)
     with torch.no_grad():
         assert stats["val_h1"] == pytest.approx(float(objective(model, data)))
+
+
+def test_bench_search_cost_ratio_by_hand(tmp_path, fake_run_factory):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tracked = {
+        "w0": {"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 0.0},
+        "w1": {"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 1.0},
+    }
+    study = tmp_path / "study"
+    for seed in (0, 1):
+        for alpha in (0.0, 0.5, 1.0):
+            j = 3.0 - alpha + 2 * seed  # best alpha 1 with J = 2 + 2 seed: sd of best = sqrt(2)
+            fake_run_factory(
+                study / f"ll_grid/a{alpha}_s{seed}",
+                label="SPMO",
+                meta=False,
+                seed=seed,
+                scalars={"val_meta": [j] * 4, "val_w0": [j] * 4, "val_w1": [j] * 4},
+                test={"meta_objective": j, "meta_objective_w0": j, "meta_objective_w1": j},
+                extra_cfg={"loss": {"alpha": alpha}, "val_objectives": tracked},
+            )
+            results = json.loads((study / f"ll_grid/a{alpha}_s{seed}/results.json").read_text())
+            results.update(epochs=4, train_seconds=10.0)
+            (study / f"ll_grid/a{alpha}_s{seed}/results.json").write_text(json.dumps(results))
+        # twins: trailing 2-epoch mean of val_meta reaches 2 + 2 seed + sqrt(2) at epoch 2
+        curve = [9.0, 5.0, 2.0 + 2 * seed, 2.0 + 2 * seed]
+        run = fake_run_factory(
+            study / f"ll_weighted/s{seed}",
+            label="SPMO+MO",
+            seed=seed,
+            scalars={"alpha_mean": [0.6] * 4, "val_meta": curve},
+            test={"meta_objective": 2.5},
+            extra_cfg={"meta": {"num_samples": 1, "optimizer": {"lr": 1e-4}}},
+        )
+        results = json.loads((run / "results.json").read_text())
+        results.update(epochs=4, train_seconds=16.0)
+        (run / "results.json").write_text(json.dumps(results))
+    script = Path(__file__).parents[1] / "benchmarks" / "bench_search_cost.py"
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(script),
+            str(study),
+            "--last",
+            "2",
+            "--json",
+            str(tmp_path / "r.json"),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "grid's best alpha per seed 0: 1 (J 2), 1: 1 (J 4)" in out
+    report = json.loads((tmp_path / "r.json").read_text())
+    rows = report["settings"][0]["methods"]["twins: SPMO+MO"]
+    # trailing 2-epoch means, seed 0: 9, 7, 3.5, 2 against 2 + sqrt(2): epoch 3 (8 of 12
+    # model-epochs, 2 twins); seed 1: 9, 7, 4.5 against 4 + sqrt(2): epoch 2 (6 of 12)
+    assert rows["0"]["reach_epoch"] == 3 and rows["1"]["reach_epoch"] == 2
+    assert rows["0"]["epoch_ratio"] == pytest.approx(8 / 12)
+    assert rows["1"]["wall_ratio"] == pytest.approx(16.0 * 3 / 4 / 30.0)
+    assert "| 2/2 | 0.583 | 0.467" in out

@@ -1,0 +1,266 @@
+"""What the meta-optimiser costs against a grid search and Optuna, to the same validation objective.
+
+Reads the runs of ``benchmarks/study.sh OUT`` (nothing is trained here):
+
+* ``OUT/<env>_grid``: fixed-alpha SPMO runs (alpha = 0, 0.1, ..., 1), each scored under every
+  meta-objective it tracked (``torchrl_bv.report.grid.score``: eq. 17 at any w from its
+  w = 0 and w = 1 values, the open-loop NLL at H = 1 and 10);
+* ``OUT/<env>_weighted`` and ``OUT/<env>_open_loop``: the twin meta-optimiser (SPMO+MO,
+  IDMO+MO) at each w and H; ``OUT/<env>_frozen``: the twins with the policy frozen
+  (meta lr 0); ``OUT/<env>_meta_lr``: the twins at meta lr 1e-3;
+* ``OUT/<env>_optuna/seed=S/tune.json``: ``torchrl-bv tune`` (TPE + median pruner) over
+  alpha at w = 0.5.
+
+For every setting (w or H) and seed ``s``: the grid's best validation objective
+``best_s = min_alpha J_s(alpha)`` (J: mean of the final ``--last`` epochs) and ``sd``, the
+standard deviation of ``best_s`` over seeds. A method *reaches* the grid's best when its
+objective gets within ``sd`` of ``best_s``:
+
+* the twins: the first epoch ``e`` whose trailing ``--last``-epoch mean of ``val_meta`` is
+  ``<= best_s + sd``; cost ``(1 + K) (e + 1)`` model-epochs (K = 1 sample twin) and the
+  run's ``train_seconds * (e + 1) / epochs``;
+* Optuna: the first finished trial (in trial order) whose value is ``<= best_s + sd``; cost
+  the model-epochs and seconds of every trial up to it (pruned ones count what they ran);
+* the grid itself: all its runs of seed ``s`` (the best is known only once all are done).
+
+Printed per setting: the grid's best alpha per seed, each method's final objective, the
+test-split objective of each method's chosen model, and the **cost ratio (method / grid)
+in model-epochs and in wall-clock** for the seeds that reached (median over seeds), with
+how many reached. Wall-clock comes from each run's ``results.json`` ``train_seconds`` (or
+tune's per-trial seconds) and so includes the load of the machine while it ran.
+
+Usage::
+
+    python benchmarks/bench_search_cost.py OUT [--env lunar_lander] [--json results.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from torchrl_bv.report import find_runs
+from torchrl_bv.report.grid import objective_key, score
+from torchrl_bv.report.runs import RunRecord
+
+PREFIX = {"lunar_lander": "ll", "predator_prey": "pp"}
+
+
+def _runs(directory: Path) -> list[RunRecord]:
+    if not directory.is_dir():
+        return []
+    return [r for r in find_runs(directory) if r.results is not None and r.divergence is None]
+
+
+def _trailing_reach(series: dict[int, float], target: float, last: int) -> int | None:
+    epochs = sorted(series)
+    for i, epoch in enumerate(epochs):
+        window = [series[e] for e in epochs[max(0, i - last + 1) : i + 1]]
+        if len(window) == min(last, i + 1) and sum(window) / len(window) <= target:
+            return epoch
+    return None
+
+
+def _median(values: list[float]) -> float:
+    return statistics.median(values) if values else math.nan
+
+
+def _fmt(x: float | None, digits: int = 4) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    return f"{x:.{digits}g}"
+
+
+def twin_costs(runs, key, best, sd, grid_cost, last):
+    """Per seed: final objective, test objective, reach epoch, model-epoch and wall ratios.
+
+    A run trains ``1 + K`` models at once when meta-optimised (K sample twins), else one.
+    """
+    out = {}
+    for run in runs:
+        if objective_key(run.meta_objective) != key or run.seed not in best:
+            continue
+        cfg = OmegaConf.load(run.path / "config.yaml")
+        twins = 1 + int(cfg.meta.num_samples) if run.meta else 1  # models trained at once
+        epochs = int(run.results["epochs"])
+        target = best[run.seed][1] + sd
+        reach = _trailing_reach(run.scalars.get("val_meta", {}), target, last)
+        row = {
+            "alpha_bar": _mean(run.last("alpha_mean", last)),
+            "val": score(run, key, "val", last),
+            "test": score(run, key, "test", last),
+            "reach_epoch": reach,
+        }
+        if reach is not None:
+            cost = twins * (reach + 1)
+            seconds = float(run.results["train_seconds"]) * (reach + 1) / epochs
+            row["epoch_ratio"] = cost / grid_cost[run.seed][0]
+            row["wall_ratio"] = seconds / grid_cost[run.seed][1]
+        out[run.seed] = row
+    return out
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values) if values else math.nan
+
+
+def optuna_costs(directory: Path, best, sd, grid_cost):
+    """Per seed: Optuna's best value, its test objective and the cost ratio to reach."""
+    out = {}
+    for summary_file in sorted(directory.glob("seed=*/tune.json")):
+        seed = int(summary_file.parent.name.split("=", 1)[1])
+        if seed not in best:
+            continue
+        summary = json.loads(summary_file.read_text())
+        epochs = seconds = 0.0
+        reach = None
+        for trial in summary["trials"]:
+            epochs += trial["epochs"]
+            seconds += trial["seconds"]
+            value = trial["value"]
+            if (
+                reach is None
+                and trial["state"] == "complete"
+                and value is not None
+                and value <= best[seed][1] + sd
+            ):
+                reach = (trial["number"], epochs, seconds)
+        chosen = summary["best"]
+        test = math.nan
+        if chosen is not None:
+            results = Path(chosen["run_dir"]) / "results.json"
+            if results.is_file():
+                test = json.loads(results.read_text())["test"].get("meta_objective") or math.nan
+        row = {
+            "alpha": None if chosen is None else chosen[summary["param"]],
+            "val": math.nan if chosen is None else chosen["value"],
+            "test": test,
+            "trials": len(summary["trials"]),
+            "model_epochs": summary["model_epochs"],
+            "reach_trial": None if reach is None else reach[0],
+        }
+        if reach is not None:
+            row["epoch_ratio"] = reach[1] / grid_cost[seed][0]
+            row["wall_ratio"] = reach[2] / grid_cost[seed][1]
+        out[seed] = row
+    return out
+
+
+def _row(name: str, family: str, rows: dict, reach_field: str) -> str:
+    reached = [r for r in rows.values() if r[reach_field] is not None]
+    cells = [
+        name,
+        family,
+        str(len(rows)),
+        _fmt(_mean([r["val"] for r in rows.values()])),
+        _fmt(_mean([r["test"] for r in rows.values()])),
+        f"{len(reached)}/{len(rows)}",
+        _fmt(_median([r["epoch_ratio"] for r in reached]), 3),
+        _fmt(_median([r["wall_ratio"] for r in reached]), 3),
+    ]
+    return "   " + " | ".join(cells)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("study", type=Path, help="OUT of benchmarks/study.sh")
+    parser.add_argument("--env", default="lunar_lander", choices=sorted(PREFIX))
+    parser.add_argument("--last", type=int, default=5, help="final epochs averaged (5)")
+    parser.add_argument("--json", type=Path, default=None, help="write the numbers here")
+    ns = parser.parse_args()
+    p = PREFIX[ns.env]
+    grid = _runs(ns.study / f"{p}_grid")
+    if not grid:
+        raise SystemExit(f"{ns.study / f'{p}_grid'}: no finished grid runs")
+    twins = {
+        "twins": _runs(ns.study / f"{p}_weighted") + _runs(ns.study / f"{p}_open_loop"),
+        "twins, frozen policy (meta lr 0)": _runs(ns.study / f"{p}_frozen"),
+        "twins, meta lr 1e-3": _runs(ns.study / f"{p}_meta_lr"),
+    }
+    keys = sorted(
+        {objective_key(r.meta_objective) for rs in twins.values() for r in rs if r.meta} - {None}
+    )
+    report = {"env": ns.env, "last_epochs": ns.last, "settings": []}
+    grid_alphas = sorted({r.alpha for r in grid})
+    alphas = ", ".join(f"{a:g}" for a in grid_alphas)
+    print(
+        f"{ns.env}: grid of {len(grid_alphas)} fixed alphas ({alphas}),"
+        f" seeds {sorted({r.seed for r in grid})}; objective J = mean val objective of the final"
+        f" {ns.last} epochs; 'reach' = within one seed-to-seed sd of the grid's best"
+    )
+    for key in keys:
+        label = f"{key[0]}={key[1]:g}"
+        per_seed: dict[int, dict[float, RunRecord]] = {}
+        for run in grid:
+            per_seed.setdefault(run.seed, {})[run.alpha] = run
+        best, grid_cost, grid_test = {}, {}, {}
+        for seed, by_alpha in sorted(per_seed.items()):
+            values = {a: score(r, key, "val", ns.last) for a, r in by_alpha.items()}
+            values = {a: v for a, v in values.items() if math.isfinite(v)}
+            if len(values) < len(grid_alphas):
+                continue  # an incomplete or diverged grid of this seed
+            alpha = min(values, key=values.get)
+            best[seed] = (alpha, values[alpha])
+            grid_test[seed] = score(by_alpha[alpha], key, "test", ns.last)
+            grid_cost[seed] = (
+                sum(int(r.results["epochs"]) for r in by_alpha.values()),
+                sum(float(r.results["train_seconds"]) for r in by_alpha.values()),
+            )
+        if len(best) < 2:
+            continue
+        sd = statistics.stdev(v for _, v in best.values())
+        entry = {
+            "setting": label,
+            "grid": {
+                "best_alpha": {s: a for s, (a, _) in best.items()},
+                "best_val": {s: v for s, (_, v) in best.items()},
+                "sd_of_best": sd,
+                "test_of_best": grid_test,
+                "model_epochs": {s: c[0] for s, c in grid_cost.items()},
+                "seconds": {s: c[1] for s, c in grid_cost.items()},
+            },
+            "methods": {},
+        }
+        print(
+            f"\n== {label}: grid's best alpha per seed "
+            + ", ".join(f"{s}: {a:g} (J {v:.4g})" for s, (a, v) in best.items())
+            + f"; sd of the best over seeds {sd:.4g};"
+            f" grid cost {_median([c[0] for c in grid_cost.values()]):g} model-epochs,"
+            f" {_median([c[1] for c in grid_cost.values()]):.0f} s per seed"
+        )
+        print(
+            f"   grid's chosen model, test objective: mean {_fmt(_mean(list(grid_test.values())))}"
+        )
+        header = (
+            "   method | family | seeds | final val J (mean) | test J (mean) | reached | "
+            "model-epoch ratio (median) | wall ratio (median)"
+        )
+        print(header)
+        for name, runs in twins.items():
+            families = sorted({r.method for r in runs})
+            for family in families:
+                rows = twin_costs(
+                    [r for r in runs if r.method == family], key, best, sd, grid_cost, ns.last
+                )
+                if not rows:
+                    continue
+                print(_row(name, family, rows, "reach_epoch"))
+                entry["methods"][f"{name}: {family}"] = rows
+        if key == ("w", 0.5, "utopia"):
+            rows = optuna_costs(ns.study / f"{p}_optuna", best, sd, grid_cost)
+            if rows:
+                print(_row("Optuna TPE + median pruner", "SPMO", rows, "reach_trial"))
+                entry["methods"]["optuna"] = rows
+        report["settings"].append(entry)
+    if ns.json is not None:
+        ns.json.write_text(json.dumps(report, indent=2, default=str) + "\n")
+        print(f"\nwritten to {ns.json}")
+
+
+if __name__ == "__main__":
+    main()
