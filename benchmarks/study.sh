@@ -45,7 +45,7 @@ for part in $PARTS; do
     ;;
   lr)
     sweep ll_meta_lr study=lunar_lander_weighted recipe=lunar_lander/spmo_mo "${LL[@]}" \
-      meta.optimizer.lr=1e-3 'meta_objective.w=0,0.5,1' "seed=range($SEEDS)"
+      meta.optimizer.lr=1e-3 'meta_objective.w=0,1' "seed=range($SEEDS)"
     ;;
   optuna)  # one study per seed, JOBS of them at once (each trial is one single-thread run)
     for ((seed = 0; seed < SEEDS; seed++)); do
