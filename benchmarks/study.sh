@@ -48,10 +48,14 @@ for part in $PARTS; do
       meta.optimizer.lr=1e-3 'meta_objective.w=0,1' "seed=range($SEEDS)"
     ;;
   optuna)  # one study per seed, JOBS of them at once (each trial is one single-thread run)
+    running=0
     for ((seed = 0; seed < SEEDS; seed++)); do
       torchrl-bv tune "$OUT/ll_optuna/seed=$seed" --trials 11 recipe=lunar_lander/spmo \
         "${LL[@]}" meta_objective.w=0.5 "seed=$seed" > "$OUT/ll_optuna_seed$seed.log" 2>&1 &
-      while (($(jobs -rp | wc -l) >= JOBS)); do sleep 5; done
+      if ((++running >= JOBS)); then
+        wait -n
+        ((running--))
+      fi
     done
     wait
     ;;
