@@ -45,6 +45,8 @@ __all__ = ["RunDirectory", "register_resolvers", "run_name"]
 
 CONFIG_FILE = "config.yaml"
 RESULTS_FILE = "results.json"
+# results.json "test" entry of the run's meta-objective; f"{...}_{name}" for val_objectives
+TEST_META_OBJECTIVE = "meta_objective"
 LOGS_DIR = "logs"
 CHECKPOINTS_DIR = "checkpoints"
 LOCK_FILE = ".lock"

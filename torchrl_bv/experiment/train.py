@@ -36,7 +36,12 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_bv.experiment.build import build, check_horizon, check_splits, validate_config
 from torchrl_bv.experiment.divergence import check_divergence, report_divergence
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
-from torchrl_bv.experiment.rundir import HYDRA_RECORD, LOCK_FILE, RunDirectory
+from torchrl_bv.experiment.rundir import (
+    HYDRA_RECORD,
+    LOCK_FILE,
+    TEST_META_OBJECTIVE,
+    RunDirectory,
+)
 from torchrl_bv.files import atomic_write_text
 from torchrl_bv.optim import TAdam
 
@@ -45,8 +50,6 @@ __all__ = ["train_task", "IGNORED_ON_RESUME"]
 log = logging.getLogger(__name__)
 
 LOGGER_NAME = "train"  # CSV scalars in <run>/logs/train/scalars/<name>.csv
-# results.json "test" entry of the run's meta-objective (and f"{...}_{name}" of val_objectives)
-TEST_META_OBJECTIVE = "meta_objective"
 
 # Keys that may differ between a run and its resumption.
 IGNORED_ON_RESUME = ("resume", "threads", "train.progress")

@@ -23,17 +23,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from torchrl_bv.files import atomic_write
+from torchrl_bv.experiment.rundir import TEST_META_OBJECTIVE
+from torchrl_bv.report.figures import _save, _slug
 from torchrl_bv.report.runs import RunRecord
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import Condition, format_stat
 
 __all__ = ["GridPanel", "grid_figure", "grid_panels", "grid_table", "objective_key", "score"]
 
-TEST_META_OBJECTIVE = "meta_objective"  # results.json "test" entries (experiment.train)
 Key = tuple[str, float, str]
 
 
@@ -165,10 +164,6 @@ def best_alpha_per_seed(
     return dict(sorted(best.items()))
 
 
-def _slug(text: str) -> str:
-    return "".join(ch if ch.isalnum() else "_" for ch in text).strip("_").lower()
-
-
 def grid_figure(panel: GridPanel, out_dir: Path, last_epochs: int) -> Path:
     """Validation and test objective against fixed alpha, the learned alpha-bar marked."""
     fig = Figure(figsize=(11.0, 4.6))
@@ -227,9 +222,7 @@ def grid_figure(panel: GridPanel, out_dir: Path, last_epochs: int) -> Path:
         f"meta-objective {panel.setting} (lower is better)"
     )
     fig.tight_layout()
-    FigureCanvasAgg(fig)
-    path = out_dir / f"grid_{_slug(panel.env)}_{_slug(panel.setting)}.png"
-    return atomic_write(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    return _save(fig, out_dir / f"grid_{_slug(panel.env)}_{_slug(panel.setting)}.png")
 
 
 def grid_table(panel: GridPanel, last_epochs: int) -> str:
