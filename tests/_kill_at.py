@@ -151,8 +151,8 @@ def arm(point: str) -> None:
         release = Path(point.split(":", 1)[1])
         real_save, real_dataset = fit_module.save_checkpoint, storage.save_dataset
 
-        def save_checkpoint(*a, **k):
-            path = real_save(*a, **k)
+        def save_checkpoint(*a, writer=None, **k):
+            path = real_save(*a, **k)  # in this thread: on disk while the lock is held
             _hold(release)
             return path
 

@@ -202,3 +202,55 @@ def test_invalid_fit_arguments(kwargs, field, tmp_path):
     options = {"epochs": 1, "log_dir": tmp_path, **kwargs}
     with pytest.raises(ValueError, match=field):
         fit(_twins(), TRAIN, VAL, **options)
+
+
+def test_checkpoints_are_written_while_the_next_epoch_trains(tmp_path, monkeypatch):
+    import os
+    import threading
+
+    import torchrl_bv.files.atomic as atomic
+
+    real_fsync, next_epoch = os.fsync, threading.Event()
+    waited = []
+
+    def slow_fsync(fd):  # a disk that only finishes once the next epoch has started
+        waited.append(next_epoch.wait(timeout=3))
+        next_epoch.clear()
+        real_fsync(fd)
+
+    monkeypatch.setattr(atomic.os, "fsync", slow_fsync)
+    twins = _twins()
+    real_epoch = twins.train_epoch
+
+    def train_epoch(*args):
+        next_epoch.set()  # no effect unless a checkpoint write is waiting for it
+        return real_epoch(*args)
+
+    twins.train_epoch = train_epoch
+    ckpt = tmp_path / "ckpt"
+    fit(twins, TRAIN, VAL, epochs=3, logger=None, checkpoint_dir=ckpt, progress=False)
+    # epochs 0 and 1's checkpoints were finished by the epochs after them; the last one
+    # (no epoch after it) timed out, and fit waited for it before returning
+    assert waited == [True, True, False]
+    assert load_checkpoint(ckpt / CHECKPOINT_NAME)["epoch"] == 3
+    assert not list(ckpt.glob(".*tmp"))
+
+
+def test_a_failed_background_write_is_raised_and_keeps_the_old_checkpoint(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    import torchrl_bv.files.atomic as atomic
+
+    ckpt = tmp_path / "ckpt"
+    fit(_twins(), TRAIN, VAL, epochs=1, logger=None, checkpoint_dir=ckpt, progress=False)
+    before = (ckpt / CHECKPOINT_NAME).read_bytes()
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    with pytest.raises(OSError, match="No space left on device"):
+        fit(_twins(), TRAIN, VAL, epochs=3, logger=None, checkpoint_dir=ckpt, progress=False)
+    assert (ckpt / CHECKPOINT_NAME).read_bytes() == before
+    assert not list(ckpt.glob(".*tmp"))

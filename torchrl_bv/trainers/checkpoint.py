@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from torchrl_bv.files import atomic_write
+from torchrl_bv.files import BackgroundWriter, atomic_write
 from torchrl_bv.trainers.errors import CheckpointError
 
 __all__ = [
@@ -122,15 +122,33 @@ def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> di
     }
 
 
-def save_checkpoint(path: str | os.PathLike, payload: Mapping[str, Any]) -> Path:
+def save_checkpoint(
+    path: str | os.PathLike,
+    payload: Mapping[str, Any],
+    *,
+    writer: BackgroundWriter | None = None,
+) -> Path:
     """Writes ``payload`` to ``path`` atomically (temporary file in the same folder, then rename).
 
-    The checkpoint is serialised in memory first, so a failing write (disk full) is an
+    The checkpoint is serialised in memory first (a snapshot: training may go on changing
+    the tensors of ``payload`` once this returns), so a failing write (disk full) is an
     :class:`OSError` naming ``path`` with its reason. A crash or an error while writing
     leaves the previous checkpoint intact and removes the temporary file.
+
+    Args:
+        path: the checkpoint file.
+        payload: what to store (tensors, numbers, strings and containers).
+
+    Keyword Args:
+        writer: write (and ``fsync``) in this :class:`~torchrl_bv.files.BackgroundWriter`'s
+            thread instead of waiting for the disk; the checkpoint is then on disk once
+            ``writer.wait()`` returns, and a write error is raised there.
     """
     buffer = io.BytesIO()
     torch.save({"format": CHECKPOINT_FORMAT, **payload}, buffer)
+    if writer is not None:
+        writer.submit(path, buffer.getbuffer())
+        return Path(path)
     return atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 

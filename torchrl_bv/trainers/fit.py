@@ -15,7 +15,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
-from torchrl_bv.files import atomic_write_text
+from torchrl_bv.files import BackgroundWriter, atomic_write_text
 from torchrl_bv.meta import LOG_KEYS
 from torchrl_bv.trainers.checkpoint import (
     get_rng_state,
@@ -118,6 +118,17 @@ def fit(
     :class:`~torchrl_bv.trainers.CheckpointError` naming what differs. If training fails
     (e.g. :class:`~torchrl_bv.meta.MetaOptimizationError`), the last good checkpoint stays.
 
+    Durability: a checkpoint is serialised when its epoch ends (a snapshot) and written,
+    ``fsync``-ed and renamed into place by a background thread
+    (:class:`~torchrl_bv.files.BackgroundWriter`) while the next epoch trains, so the disk's
+    latency (an ``fsync`` beside other runs' writes) is not added to the epoch. At most one
+    write is in flight: the checkpoint of epoch ``k`` is on disk before the one of a later
+    epoch is started, and before ``fit`` returns or raises. A process killed at any moment
+    (``kill -9`` included) leaves the previous complete checkpoint (never half of one); its
+    CSV rows of later epochs are dropped on resume, which then repeats those epochs
+    exactly. A write error (disk full) is raised at the next checkpoint or when ``fit``
+    ends, one epoch later than the write itself, the previous checkpoint left intact.
+
     Args:
         trainer: a :class:`~torchrl_bv.meta.TwinMetaOptimizer` or
             :class:`~torchrl_bv.meta.FixedAlphaTrainer` (anything with ``train_epoch``,
@@ -199,6 +210,8 @@ def fit(
     if isinstance(logger, CSVLogger):
         _truncate_csv_logs(logger, start - 1)
 
+    writer = BackgroundWriter()
+
     def checkpoint(finished: int) -> None:
         save_checkpoint(
             ckpt_path,
@@ -210,6 +223,7 @@ def fit(
                 "logger": None if logger is None else logger.state_dict(),
                 "history": history,
             },
+            writer=writer,
         )
 
     # The progress bar shows the meta-policy's values, or else the loss's own coefficients.
@@ -219,20 +233,23 @@ def fit(
     bar = tqdm(
         range(start, epochs), initial=start, total=epochs, disable=not progress, desc="epoch"
     )
-    for epoch in bar:
-        stats = trainer.train_epoch(train_data, val_data)
-        history.append(stats)
-        if logger is not None:
-            for key, value in stats.items():
-                if key != LOG_KEYS.epoch:
-                    logger.log_scalar(key, value, step=epoch)
-        postfix = {f"{n}_bar": stats.get(LOG_KEYS.mean(n), math.nan) for n in names}
-        postfix[LOG_KEYS.val_meta] = stats.get(LOG_KEYS.val_meta, math.nan)
-        bar.set_postfix({k: f"{v:.4g}" for k, v in postfix.items()}, refresh=False)
-        for callback in callbacks:
-            callback(epoch, stats)
-        finished = epoch + 1
-        if ckpt_path is not None and (finished % checkpoint_every == 0 or finished == epochs):
-            checkpoint(finished)
+    # Checkpoints are written (and fsync-ed) by this thread while the next epoch trains;
+    # leaving the block waits for the last one, also when training fails.
+    with writer:
+        for epoch in bar:
+            stats = trainer.train_epoch(train_data, val_data)
+            history.append(stats)
+            if logger is not None:
+                for key, value in stats.items():
+                    if key != LOG_KEYS.epoch:
+                        logger.log_scalar(key, value, step=epoch)
+            postfix = {f"{n}_bar": stats.get(LOG_KEYS.mean(n), math.nan) for n in names}
+            postfix[LOG_KEYS.val_meta] = stats.get(LOG_KEYS.val_meta, math.nan)
+            bar.set_postfix({k: f"{v:.4g}" for k, v in postfix.items()}, refresh=False)
+            for callback in callbacks:
+                callback(epoch, stats)
+            finished = epoch + 1
+            if ckpt_path is not None and (finished % checkpoint_every == 0 or finished == epochs):
+                checkpoint(finished)
     bar.close()
     return history
