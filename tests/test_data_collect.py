@@ -270,3 +270,49 @@ def test_interrupted_collection_leaves_nothing(tmp_path, monkeypatch):
         collect_predator_prey(tmp_path / "pp", size=100, progress=False)
     assert calls["n"] == 30
     assert os.listdir(tmp_path) == []
+
+
+def test_stacked_wrapper_steps_exactly_like_torchrls(monkeypatch):
+    from torchrl.envs import PettingZooWrapper
+
+    from torchrl_bv.data.mpe import simple_tag_kwargs
+    from torchrl_bv.data.pettingzoo import StackedPettingZooWrapper
+
+    module, env_id = simple_tag()
+    kwargs = {**simple_tag_kwargs(env_id, {}), "continuous_actions": False}
+    options = dict(categorical_actions=True, use_mask=False, return_state=False, seed=7)
+    rollouts = []
+    for cls in (PettingZooWrapper, StackedPettingZooWrapper):
+        env = cls(module.parallel_env(**kwargs), **options)
+        # 120 steps: 4 episodes and 4 resets (every episode lasts 25 steps)
+        rollouts.append(env.rollout(120, PredatorPreyController(), break_when_any_done=False))
+        env.close()
+    assert env.stacked
+    torchrl_out, stacked_out = rollouts
+    keys = sorted(torchrl_out.keys(True, True), key=str)
+    assert keys == sorted(stacked_out.keys(True, True), key=str)
+    for key in keys:
+        a, b = torchrl_out.get(key), stacked_out.get(key)
+        assert a.dtype == b.dtype and torch.equal(a, b), key
+    assert int(torchrl_out["next", "done"].sum()) == 4
+
+
+def test_predator_prey_worlds_stepped_together_are_seeded(tmp_path):
+    kwargs = dict(size=100, num_envs=3, progress=False)
+    a = collect_predator_prey(tmp_path / "a", seed=4, **kwargs)
+    b = collect_predator_prey(tmp_path / "b", seed=4, **kwargs)
+    one = collect_predator_prey(tmp_path / "one", seed=4, size=100, progress=False)
+    assert _tree_bytes(a) == _tree_bytes(b)
+    ds = load_dataset(a, env_name="predator_prey")
+    assert ds.metadata.collection["num_envs"] == 3
+    # the first whole episodes reaching 100 steps: the 3 worlds' first, then world 0's second
+    assert len(ds) == 100 and ds.metadata.num_episodes == 4
+    # the three worlds start differently, and none is the single world's stream
+    first = ds.data[ds.data["step"] == 0]["agent", "observation"]
+    assert len({tuple(x.flatten().tolist()) for x in first[:3]}) == 3
+    assert load_dataset(one).metadata.checksum != ds.metadata.checksum
+    # every recorded action is the controllers' (batched over the worlds)
+    out = PredatorPreyController()(
+        ds.data.select(("adversary", "observation"), ("agent", "observation"))
+    )
+    assert torch.equal(out["adversary", "action"], ds.data["adversary", "action"])

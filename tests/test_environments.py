@@ -31,6 +31,6 @@ def test_keywords_an_environment_has_no_use_for_are_refused(tmp_path):
         get_environment("lunar_lander").collect(tmp_path / "a", size=10, env_kwargs={"x": 1})
     with pytest.raises(CollectionError, match="driven by the scripted controllers"):
         get_environment("predator_prey").collect(tmp_path / "b", size=10, operator="keyboard")
-    with pytest.raises(CollectionError, match="steps one world"):
-        get_environment("predator_prey").collect(tmp_path / "c", size=10, num_envs=4)
+    with pytest.raises(CollectionError, match="num_envs: expected an integer >= 1, got 0"):
+        get_environment("predator_prey").collect(tmp_path / "c", size=10, num_envs=0)
     assert not any(tmp_path.iterdir())

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import warnings
 from collections.abc import Mapping
@@ -43,7 +44,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
-from torchrl.envs import Compose, EnvBase, GymEnv, InitTracker, PettingZooWrapper, TransformedEnv
+from torchrl.envs import Compose, EnvBase, GymEnv, InitTracker, SerialEnv, TransformedEnv
 from tqdm.auto import tqdm
 
 from torchrl_bv.data.episodes import complete_transitions, whole_episodes
@@ -61,6 +62,7 @@ from torchrl_bv.data.operators import (
     PredatorPreyConfig,
     PredatorPreyController,
 )
+from torchrl_bv.data.pettingzoo import StackedPettingZooWrapper
 from torchrl_bv.data.schema import ENV_SCHEMAS
 from torchrl_bv.data.storage import DatasetMetadata, check_writable, save_dataset
 
@@ -143,8 +145,11 @@ def make_lunar_lander_env(
     return env
 
 
-def make_predator_prey_env(*, seed: int = 0, **env_kwargs: Any) -> PettingZooWrapper:
+def make_predator_prey_env(*, seed: int = 0, **env_kwargs: Any) -> StackedPettingZooWrapper:
     """mpe2 ``simple_tag`` (parallel API, discrete moves) wrapped by ``PettingZooWrapper``.
+
+    The wrapper is :class:`~torchrl_bv.data.pettingzoo.StackedPettingZooWrapper`, torchrl's
+    with a faster step of the same output.
 
     Args:
         seed: environment seed.
@@ -166,7 +171,7 @@ def make_predator_prey_env(*, seed: int = 0, **env_kwargs: Any) -> PettingZooWra
     with warnings.catch_warnings():
         # torchrl warns for any PettingZoo release other than the one its CI pins
         warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
-        return PettingZooWrapper(
+        return StackedPettingZooWrapper(
             module.parallel_env(**kwargs),
             categorical_actions=True,
             use_mask=False,
@@ -358,7 +363,11 @@ def collect_predator_prey(
             ``num_adversaries=3``, ``num_obstacles=2``, ``max_cycles=25``) and the
             partial-observability options of :mod:`torchrl_bv.data.mpe` (full observation
             by default; options that hide what the controllers read are refused).
-        num_envs: must be 1 (one MPE world is stepped).
+        num_envs: MPE worlds stepped together. ``1`` (the reference) steps one world;
+            ``n > 1`` steps ``n`` worlds (a torchrl ``SerialEnv``, seeded from ``seed``) and
+            batches the controllers over them: about twice as many steps per second at 8,
+            but a different dataset (the worlds' episodes interleaved), deterministic under
+            ``(seed, num_envs)`` and recorded in the metadata (and the cache name).
         overwrite: replace an existing dataset at ``out_dir``.
         progress: show a tqdm bar (transitions/s).
 
@@ -375,8 +384,8 @@ def collect_predator_prey(
         raise CollectionError(
             None, f"operator: predator-prey is driven by the scripted controllers, got {operator!r}"
         )
-    if num_envs != 1:
-        raise CollectionError(None, f"num_envs: predator-prey steps one world, got {num_envs!r}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise CollectionError(None, f"num_envs: expected an integer >= 1, got {num_envs!r}")
     env_kwargs = dict(env_kwargs or {})
     unknown = sorted(set(env_kwargs) - set(_PREDATOR_PREY.default_kwargs))
     if unknown:
@@ -395,12 +404,19 @@ def collect_predator_prey(
     if config.num_obstacles != obstacle_slots:
         config = dataclasses.replace(config, num_obstacles=obstacle_slots)
     path = check_writable(out_dir, overwrite=overwrite)
-    env = make_predator_prey_env(seed=seed, **env_kwargs)
+    if num_envs == 1:
+        env = make_predator_prey_env(seed=seed, **env_kwargs)
+    else:
+        env = SerialEnv(
+            num_envs, functools.partial(make_predator_prey_env, seed=seed, **env_kwargs)
+        )
+        env.set_seed(seed)
     env_id = simple_tag()[1]
     controller = PredatorPreyController(config)
     # whole episodes per batch (every episode lasts max_cycles steps), no more than needed
     cycles = full_kwargs["max_cycles"]
-    frames_per_batch = cycles * min(20, -(-size // cycles))
+    per_env = -(-size // num_envs)
+    frames_per_batch = num_envs * cycles * min(max(1, 20 // num_envs), -(-per_env // cycles))
     data = _collect_whole_episodes(
         env,
         controller,
@@ -420,8 +436,9 @@ def collect_predator_prey(
         requested_size=size,
         collection={
             "collector": "torchrl.collectors.Collector",
-            "env": f"PettingZooWrapper({env_id}.parallel_env)",
-            "num_envs": 1,
+            "env": f"PettingZooWrapper({env_id}.parallel_env)"
+            + ("" if num_envs == 1 else f" x {num_envs} (SerialEnv)"),
+            "num_envs": num_envs,
             "frames_per_batch": frames_per_batch,
             "episodes": "whole: first completed episodes reaching requested_size",
         },

@@ -9,7 +9,7 @@ dataset:
   cache_dir: ${oc.env:TORCHRL_BV_CACHE,'~/.cache/torchrl_bv'}  # where collected datasets are cached
   size: 30000             # environment steps collected when the dataset is absent
   seed: 0                 # seed of the collection (environment resets)
-  num_envs: 1             # environments stepped together while collecting (unused: one MPE world)
+  num_envs: 1             # MPE worlds stepped together while collecting: 1 = the reference dataset; e.g. 8 collects ~2x faster, a different (seeded) dataset
   env_kwargs:             # observation options of simple_tag (null = the reference's full observation)
     num_landmark_neighbors: null  # partial observability: each agent sees only its k nearest obstacles
     num_agent_neighbors: null     # each agent sees only its k nearest other agents (the scripted controllers need all 3)
