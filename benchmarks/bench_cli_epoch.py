@@ -3,9 +3,10 @@
 Both sides are built from the same composed recipe (default: the reference LunarLander
 SPMO+MO, dataset from the cache, collected first when absent, episode split, seed 0):
 
-* ``cli``: :func:`torchrl_bv.experiment.train` 's own ``_fit`` - :func:`torchrl_bv.trainers.fit`
-  with the CSV logger, a checkpoint every ``train.checkpoint_every`` epochs into a
-  temporary run directory, the statistics and the validation of every epoch;
+* ``cli``: what ``torchrl-bv train`` runs after its checks, ``_fit`` of
+  ``torchrl_bv/experiment/train.py``: :func:`torchrl_bv.trainers.fit` with the CSV logger, a
+  checkpoint every ``train.checkpoint_every`` epochs into a temporary run directory, the
+  statistics and the validation of every epoch;
 * ``bare``: a second trainer built from the same configuration, ``trainer.train_epoch(train,
   validation)`` alone (what ``benchmarks/bench_twin_epoch.py`` times).
 

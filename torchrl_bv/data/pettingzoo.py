@@ -6,9 +6,10 @@ live for the whole episode, with neither action masks, infos nor a global state:
 reference's MPE ``simple_tag``. Its :meth:`~StackedPettingZooWrapper._step` stacks the
 agents of a group with numpy and writes each group entry once, where torchrl's writes every
 agent's entries one by one (through the spec's ``encode``) and deep-copies the observation and
-info dicts to look for action masks; that per-step work cost about a third of a collection
-step. The output is the same, bit for bit (``tests/test_data_collect.py`` steps both side by
-side). For any other environment it runs torchrl's step unchanged.
+info dicts to look for action masks; leaving that out saves about a quarter of a
+collection step (``benchmarks/bench_collect.py``). The output is the same, bit for bit
+(``tests/test_data_collect.py`` steps both side by side). For any other environment it runs
+torchrl's step unchanged.
 """
 
 from __future__ import annotations

@@ -61,10 +61,6 @@ class BackgroundWriter:
         except BaseException as err:  # handed to the caller's thread by wait()
             self._error = err
 
-    def pending(self) -> bool:
-        """Whether a write is still in flight."""
-        return self._thread is not None and self._thread.is_alive()
-
     def wait(self) -> None:
         """Blocks until the write in flight (if any) is on disk; raises its error."""
         if self._thread is not None:

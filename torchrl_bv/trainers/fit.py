@@ -233,8 +233,8 @@ def fit(
     bar = tqdm(
         range(start, epochs), initial=start, total=epochs, disable=not progress, desc="epoch"
     )
-    # Checkpoints are written (and fsync-ed) by this thread while the next epoch trains;
-    # leaving the block waits for the last one, also when training fails.
+    # Checkpoints are written (and fsync-ed) by the writer's thread while the next epoch
+    # trains; leaving the block waits for the last one, also when training fails.
     with writer:
         for epoch in bar:
             stats = trainer.train_epoch(train_data, val_data)
