@@ -8,8 +8,8 @@ Reads the runs of ``benchmarks/study.sh OUT`` (nothing is trained here):
 * ``OUT/<env>_weighted`` and ``OUT/<env>_open_loop``: the twin meta-optimiser (SPMO+MO,
   IDMO+MO) at each w and H; ``OUT/<env>_frozen``: the twins with the policy frozen
   (meta lr 0); ``OUT/<env>_meta_lr``: the twins at meta lr 1e-3;
-* ``OUT/<env>_optuna/seed=S/tune.json``: ``torchrl-bv tune`` (TPE + median pruner) over
-  alpha at w = 0.5.
+* ``OUT/<env>_optuna/seed=S/tune.json`` (or ``--optuna DIR``): ``torchrl-bv tune`` (TPE +
+  median pruner) over alpha at w = 0.5.
 
 For every setting (w or H) and seed ``s``: the grid's best validation objective
 ``best_s = min_alpha J_s(alpha)`` (J: mean of the final ``--last`` epochs) and ``sd``, the
@@ -133,7 +133,8 @@ def optuna_costs(directory: Path, best, sd, grid_cost):
         chosen = summary["best"]
         test = math.nan
         if chosen is not None:
-            results = Path(chosen["run_dir"]) / "results.json"
+            # the trial's directory beside tune.json (the study may have been moved)
+            results = summary_file.parent / Path(chosen["run_dir"]).name / "results.json"
             if results.is_file():
                 test = json.loads(results.read_text())["test"].get("meta_objective") or math.nan
         row = {
@@ -172,6 +173,7 @@ def main() -> None:
     parser.add_argument("--env", default="lunar_lander", choices=sorted(PREFIX))
     parser.add_argument("--last", type=int, default=5, help="final epochs averaged (5)")
     parser.add_argument("--json", type=Path, default=None, help="write the numbers here")
+    parser.add_argument("--optuna", type=Path, default=None, help="default: OUT/<env>_optuna")
     ns = parser.parse_args()
     p = PREFIX[ns.env]
     grid = _runs(ns.study / f"{p}_grid")
@@ -252,7 +254,8 @@ def main() -> None:
                 print(_row(name, family, rows, "reach_epoch"))
                 entry["methods"][f"{name}: {family}"] = rows
         if key == ("w", 0.5, "utopia"):
-            rows = optuna_costs(ns.study / f"{p}_optuna", best, sd, grid_cost)
+            optuna_dir = ns.optuna or ns.study / f"{p}_optuna"
+            rows = optuna_costs(optuna_dir, best, sd, grid_cost)
             if rows:
                 print(_row("Optuna TPE + median pruner", "SPMO", rows, "reach_trial"))
                 entry["methods"]["optuna"] = rows
