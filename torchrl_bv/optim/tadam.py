@@ -9,6 +9,8 @@ from typing import Any
 import torch
 from torch.optim import Optimizer
 
+from torchrl_bv.optim._flat import FlatState
+
 __all__ = ["TAdam"]
 
 
@@ -33,8 +35,11 @@ class TAdam(Optimizer):
     example the two twin world models of :class:`~torchrl_bv.meta.TwinMetaOptimizer`,
     stored as one ``[2, ...]`` parameter): ``d``, ``dof`` and ``W`` are then per learner
     slice, so one step on a stacked parameter equals separate steps on each slice. The
-    update is computed with ``torch._foreach_*`` kernels over all parameters of a group and
-    never synchronises with the device (no ``.item()``).
+    update never synchronises with the device (no ``.item()``). When a group's parameters
+    share a dtype and device and a step count, the moments live in one flat buffer per
+    group (the state entries are views of it, see ``torchrl_bv/optim/_flat.py``), so every
+    element-wise op is one kernel over the whole group, with the same arithmetic bit for bit
+    as ``torch._foreach_*`` ops over the separate tensors (the path taken otherwise).
 
     Per-parameter state (``torch.save``/``torch.load(weights_only=True)``-safe): ``step``
     (int), ``exp_avg``, ``exp_avg_sq`` (and ``max_exp_avg_sq`` with AMSGrad), ``W_t`` (shape
@@ -108,6 +113,7 @@ class TAdam(Optimizer):
             "stacked_dims": stacked_dims,
         }
         super().__init__(params, defaults)
+        self._flat: dict[int, FlatState] = {}  # id(group) -> its buffers (rebuilt on demand)
         for group in self.param_groups:
             for p in group["params"]:
                 if p.dim() < group["stacked_dims"]:
@@ -115,6 +121,11 @@ class TAdam(Optimizer):
                         f"stacked_dims={group['stacked_dims']} but a parameter has only "
                         f"{p.dim()} dimension(s) (shape {tuple(p.shape)})"
                     )
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Also the end of load_state_dict: the loaded state tensors replace the buffers' views.
+        super().__setstate__(state)
+        self._flat = {}
 
     def _init_state(self, p: torch.Tensor, group: dict[str, Any]) -> dict[str, Any]:
         state = self.state[p]
@@ -183,6 +194,10 @@ class TAdam(Optimizer):
             bias_corr2_sqrt = math.sqrt(1.0 - beta2**step)
             eps_scaled: float | list[float] = eps * bias_corr2_sqrt
             step_size: float | list[float] = -lr * bias_corr2_sqrt / (1.0 - beta1**step)
+            if FlatState.supports(params, grads):
+                flat = self._flat_state(group, params, states)
+                self._step_flat(group, flat, grads, states, eps_scaled, step_size)
+                return
         else:
             corr2 = [math.sqrt(1.0 - beta2 ** s["step"]) for s in states]
             eps_scaled = [eps * c for c in corr2]
@@ -220,6 +235,67 @@ class TAdam(Optimizer):
             denom = torch._foreach_sqrt(exp_avg_sqs)
         torch._foreach_add_(denom, eps_scaled)
         torch._foreach_addcdiv_(params, exp_avgs, denom, step_size)
+
+    def _flat_state(
+        self, group: dict[str, Any], params: list[torch.Tensor], states: list[dict[str, Any]]
+    ) -> FlatState:
+        """The group's flat buffers, (re)built if the parameters or state tensors changed."""
+        flat = self._flat.get(id(group))
+        if flat is None or not flat.matches(params, states):
+            names = ["exp_avg", "exp_avg_sq"] + (["max_exp_avg_sq"] if group["amsgrad"] else [])
+            flat = self._flat[id(group)] = FlatState(params, states, names)
+        return flat
+
+    def _step_flat(
+        self,
+        group: dict[str, Any],
+        flat: FlatState,
+        grads: list[torch.Tensor],
+        states: list[dict[str, Any]],
+        eps_scaled: float,
+        step_size: float,
+    ) -> None:
+        """The step of :meth:`_step_group` on flat buffers: the same ops, fewer kernels.
+
+        Each line does what the foreach op of the same name does there, over the whole
+        group at once; shape-dependent ops run on the per-parameter views.
+        """
+        beta1, beta2 = group["betas"]
+        eps, amsgrad, ndim = group["eps"], group["amsgrad"], group["stacked_dims"]
+        buf, views = flat.flat, flat.views
+        grad, exp_avg, exp_avg_sq = buf["grad"], buf["exp_avg"], buf["exp_avg_sq"]
+        torch._foreach_copy_(views["grad"], grads)
+        if group["weight_decay"] != 0:
+            torch._foreach_add_(views["grad"], flat.params, alpha=group["weight_decay"])
+
+        if group["k_dof"] == math.inf:
+            exp_avg.lerp_(grad, 1.0 - beta1)
+        else:
+            dev, scratch = buf["work"], buf["denom"]
+            torch.sub(grad, exp_avg, out=dev)
+            dev.mul_(dev)
+            dev.div_(torch.add(exp_avg_sq, eps, out=scratch))
+            wt = [d.reshape(*d.shape[:ndim], -1).sum(-1) for d in views["work"]]
+            one_minus = self._one_minus_betaw(states, wt, beta1)
+            weights = [
+                w.reshape(*w.shape, *((1,) * (m.dim() - ndim)))
+                for w, m in zip(one_minus, views["exp_avg"])
+            ]
+            torch._foreach_lerp_(views["exp_avg"], views["grad"], weights)
+
+        exp_avg_sq.mul_(beta2)
+        exp_avg_sq.addcmul_(grad, grad, value=1.0 - beta2)
+        denom = buf["denom"]
+        if amsgrad:
+            max_sq = buf["max_exp_avg_sq"]
+            if float(amsgrad) != 1.0:
+                max_sq.mul_(float(amsgrad))
+            torch.maximum(max_sq, exp_avg_sq, out=max_sq)
+            torch.sqrt(max_sq, out=denom)
+        else:
+            torch.sqrt(exp_avg_sq, out=denom)
+        denom.add_(eps_scaled)
+        torch._foreach_addcdiv_(flat.params, views["exp_avg"], views["denom"], step_size)
 
     @staticmethod
     def _one_minus_betaw(
