@@ -588,7 +588,7 @@ def _tune(args: list[str]) -> int:
         csv_file = scalars_dir(RunDirectory(run_dir).logs_dir, LOGGER_NAME) / "val_meta.csv"
         return read_scalar_csv(csv_file)
 
-    summary = tune(ns.directory, overrides, run_trial, settings)
+    summary = tune(ns.directory, overrides, run_trial, settings, verbose=True)
     best = summary["best"]
     where = Path(ns.directory) / "tune.json"
     if best is None:

@@ -164,6 +164,8 @@ def tune(
     overrides: Sequence[str],
     run_trial: TrialRunner,
     settings: TuneSettings = TuneSettings(),
+    *,
+    verbose: bool = False,
 ) -> dict[str, Any]:
     """Runs (or continues) the Optuna study of ``directory``; returns the ``tune.json`` content.
 
@@ -174,6 +176,7 @@ def tune(
         run_trial: trains one trial, ``(overrides, run_dir, epoch_callback) -> {epoch:
             val_meta}``; the CLI runs ``torchrl-bv train`` in-process.
         settings: the search and pruning options.
+        verbose: print one line per finished trial (the CLI does).
 
     Examples:
         >>> import tempfile
@@ -241,9 +244,7 @@ def tune(
             trial.set_user_attr("epochs", pruned.epoch + 1)
             trial.set_user_attr("seconds", time.perf_counter() - start)
             study.tell(trial, state=states.PRUNED)
-            print(
-                f"trial {trial.number}: {settings.param}={value:.4g} pruned at epoch {pruned.epoch}"
-            )
+            line = f"pruned at epoch {pruned.epoch}"
         else:
             tail = [curve[k] for k in sorted(curve)[-settings.last_epochs :]]
             score = sum(tail) / len(tail) if tail else math.nan
@@ -251,11 +252,11 @@ def tune(
             trial.set_user_attr("seconds", time.perf_counter() - start)
             if math.isfinite(score):
                 study.tell(trial, score)
-                print(f"trial {trial.number}: {settings.param}={value:.4g} {VAL_META}={score:.6g}")
+                line = f"{VAL_META}={score:.6g}"
             else:
                 study.tell(trial, state=states.FAIL)
-                print(
-                    f"trial {trial.number}: {settings.param}={value:.4g} failed (non-finite score)"
-                )
+                line = "failed (non-finite score)"
+        if verbose:
+            print(f"trial {trial.number}: {settings.param}={value:.4g} {line}")
         _write_summary(study, settings, directory, overrides)
     return _write_summary(study, settings, directory, overrides)
