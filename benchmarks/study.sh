@@ -14,7 +14,7 @@ JOBS=${JOBS:-2}
 W_SEEDS=${W_SEEDS:-5}     # seeds of the alpha-versus-w grids (95% CIs)
 SEEDS=${SEEDS:-3}         # seeds of every other condition
 LL=(dataset.size=20000 train.epochs=60)   # LunarLander: transitions, epochs
-PP=(dataset.size=10000 train.epochs=30)   # predator-prey: environment steps, epochs
+PP=(dataset.size=10000 train.epochs=20)   # predator-prey: environment steps, epochs
 
 sweep() {
   local name=$1
