@@ -26,7 +26,12 @@ objective gets within ``sd`` of ``best_s``:
 Printed per setting: the grid's best alpha per seed, each method's final objective, the
 test-split objective of each method's chosen model, and the **cost ratio (method / grid)
 in model-epochs and in wall-clock** for the seeds that reached (median over seeds), with
-how many reached. Wall-clock comes from each run's ``results.json`` ``train_seconds`` (or
+how many reached; once within ``sd`` (the criterion above) and once strictly (the grid's
+best of the same seed itself, tolerance 0), because ``sd`` is large wherever the seeds'
+validation splits differ in their worst transitions. "final" counts the seeds whose final
+objective (not the first epoch that reached) is within the tolerance: the objective need
+not fall monotonically, so a run can reach the grid's best early and end above it.
+Wall-clock comes from each run's ``results.json`` ``train_seconds`` (or
 tune's per-trial seconds) and so includes the load of the machine while it ran.
 
 Usage::
@@ -49,6 +54,8 @@ from torchrl_bv.report.grid import objective_key, score
 from torchrl_bv.report.runs import RunRecord
 
 PREFIX = {"lunar_lander": "ll", "predator_prey": "pp"}
+# (key prefix, tolerance in seed-to-seed sds): the issue's criterion, and the grid's best itself
+TOLERANCES = (("", 1.0), ("strict_", 0.0))
 
 
 def _runs(directory: Path) -> list[RunRecord]:
@@ -88,19 +95,21 @@ def twin_costs(runs, key, best, sd, grid_cost, last):
         cfg = OmegaConf.load(run.path / "config.yaml")
         twins = 1 + int(cfg.meta.num_samples) if run.meta else 1  # models trained at once
         epochs = int(run.results["epochs"])
-        target = best[run.seed][1] + sd
-        reach = _trailing_reach(run.scalars.get("val_meta", {}), target, last)
         row = {
             "alpha_bar": _mean(run.last("alpha_mean", last)),
             "val": score(run, key, "val", last),
             "test": score(run, key, "test", last),
-            "reach_epoch": reach,
         }
-        if reach is not None:
-            cost = twins * (reach + 1)
-            seconds = float(run.results["train_seconds"]) * (reach + 1) / epochs
-            row["epoch_ratio"] = cost / grid_cost[run.seed][0]
-            row["wall_ratio"] = seconds / grid_cost[run.seed][1]
+        for prefix, tolerance in TOLERANCES:
+            row[f"{prefix}final"] = row["val"] <= best[run.seed][1] + tolerance * sd
+            reach = _trailing_reach(
+                run.scalars.get("val_meta", {}), best[run.seed][1] + tolerance * sd, last
+            )
+            row[f"{prefix}reach"] = reach
+            if reach is not None:
+                seconds = float(run.results["train_seconds"]) * (reach + 1) / epochs
+                row[f"{prefix}epoch_ratio"] = twins * (reach + 1) / grid_cost[run.seed][0]
+                row[f"{prefix}wall_ratio"] = seconds / grid_cost[run.seed][1]
         out[run.seed] = row
     return out
 
@@ -117,19 +126,20 @@ def optuna_costs(directory: Path, best, sd, grid_cost):
         if seed not in best:
             continue
         summary = json.loads(summary_file.read_text())
+        reach: dict[str, tuple | None] = {prefix: None for prefix, _ in TOLERANCES}
         epochs = seconds = 0.0
-        reach = None
         for trial in summary["trials"]:
             epochs += trial["epochs"]
             seconds += trial["seconds"]
             value = trial["value"]
-            if (
-                reach is None
-                and trial["state"] == "complete"
-                and value is not None
-                and value <= best[seed][1] + sd
-            ):
-                reach = (trial["number"], epochs, seconds)
+            for prefix, tolerance in TOLERANCES:
+                if (
+                    reach[prefix] is None
+                    and trial["state"] == "complete"
+                    and value is not None
+                    and value <= best[seed][1] + tolerance * sd
+                ):
+                    reach[prefix] = (trial["number"], epochs, seconds)
         chosen = summary["best"]
         test = math.nan
         if chosen is not None:
@@ -143,27 +153,35 @@ def optuna_costs(directory: Path, best, sd, grid_cost):
             "test": test,
             "trials": len(summary["trials"]),
             "model_epochs": summary["model_epochs"],
-            "reach_trial": None if reach is None else reach[0],
         }
-        if reach is not None:
-            row["epoch_ratio"] = reach[1] / grid_cost[seed][0]
-            row["wall_ratio"] = reach[2] / grid_cost[seed][1]
+        for prefix, tolerance in TOLERANCES:
+            row[f"{prefix}final"] = row["val"] <= best[seed][1] + tolerance * sd
+            hit = reach[prefix]
+            row[f"{prefix}reach"] = None if hit is None else hit[0]
+            if hit is not None:
+                row[f"{prefix}epoch_ratio"] = hit[1] / grid_cost[seed][0]
+                row[f"{prefix}wall_ratio"] = hit[2] / grid_cost[seed][1]
         out[seed] = row
     return out
 
 
-def _row(name: str, family: str, rows: dict, reach_field: str) -> str:
-    reached = [r for r in rows.values() if r[reach_field] is not None]
+def _row(name: str, family: str, rows: dict) -> str:
     cells = [
         name,
         family,
         str(len(rows)),
         _fmt(_mean([r["val"] for r in rows.values()])),
         _fmt(_mean([r["test"] for r in rows.values()])),
-        f"{len(reached)}/{len(rows)}",
-        _fmt(_median([r["epoch_ratio"] for r in reached]), 3),
-        _fmt(_median([r["wall_ratio"] for r in reached]), 3),
     ]
+    for prefix, _ in TOLERANCES:
+        reached = [r for r in rows.values() if r[f"{prefix}reach"] is not None]
+        final = sum(bool(r[f"{prefix}final"]) for r in rows.values())
+        cells += [
+            f"{final}/{len(rows)}",
+            f"{len(reached)}/{len(rows)}",
+            _fmt(_median([r[f"{prefix}epoch_ratio"] for r in reached]), 3),
+            _fmt(_median([r[f"{prefix}wall_ratio"] for r in reached]), 3),
+        ]
     return "   " + " | ".join(cells)
 
 
@@ -239,8 +257,9 @@ def main() -> None:
             f"   grid's chosen model, test objective: mean {_fmt(_mean(list(grid_test.values())))}"
         )
         header = (
-            "   method | family | seeds | final val J (mean) | test J (mean) | reached | "
-            "model-epoch ratio (median) | wall ratio (median)"
+            "   method | family | seeds | final val J (mean) | test J (mean) | "
+            "within sd: final | reached | epoch ratio | wall ratio | "
+            "strict: final | reached | epoch ratio | wall ratio"
         )
         print(header)
         for name, runs in twins.items():
@@ -251,13 +270,13 @@ def main() -> None:
                 )
                 if not rows:
                     continue
-                print(_row(name, family, rows, "reach_epoch"))
+                print(_row(name, family, rows))
                 entry["methods"][f"{name}: {family}"] = rows
         if key == ("w", 0.5, "utopia"):
             optuna_dir = ns.optuna or ns.study / f"{p}_optuna"
             rows = optuna_costs(optuna_dir, best, sd, grid_cost)
             if rows:
-                print(_row("Optuna TPE + median pruner", "SPMO", rows, "reach_trial"))
+                print(_row("Optuna TPE + median pruner", "SPMO", rows))
                 entry["methods"]["optuna"] = rows
         report["settings"].append(entry)
     if ns.json is not None:
