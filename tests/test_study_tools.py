@@ -323,7 +323,7 @@ def test_bench_search_cost_ratio_by_hand(tmp_path, fake_run_factory):
     # trailing 2-epoch means, seed 0: 9, 7, 3.5, 2 against 2 + sqrt(2): epoch 3 (8 of 12
     # model-epochs, 2 twins); seed 1: 9, 7, 4.5 against 4 + sqrt(2): epoch 2 (6 of 12)
     assert rows["0"]["reach"] == 3 and rows["1"]["reach"] == 2
-    assert rows["0"]["strict_reach"] == 3 and rows["1"]["strict_reach"] == 2
+    assert rows["0"]["strict_reach"] == 3 and rows["1"]["strict_reach"] == 3  # 4.5 > 4
     assert rows["0"]["epoch_ratio"] == pytest.approx(8 / 12)
     assert rows["1"]["wall_ratio"] == pytest.approx(16.0 * 3 / 4 / 30.0)
-    assert "| 2/2 | 2/2 | 0.583 | 0.467 | 2/2 | 2/2 | 0.583 | 0.467" in out
+    assert "| 2/2 | 2/2 | 0.583 | 0.467 | 2/2 | 2/2 | 0.667 | 0.533" in out
