@@ -1,0 +1,288 @@
+"""LunarLander-v3's reward and termination computed from the state, for imagined rollouts.
+
+gymnasium's ``LunarLander-v3`` (continuous) pays, per step,
+
+    shaping(s) = -100 |(x, y)| - 100 |(vx, vy)| - 100 |angle| + 10 leg_1 + 10 leg_2
+    r = shaping(s') - shaping(s) - 0.3 m_power(a) - 0.03 s_power(a)
+
+with the throttles ``m_power = (clip(a_0, 0, 1) + 1) / 2`` when ``a_0 > 0`` (else 0) and
+``s_power = clip(|a_1|, 0.5, 1)`` when ``|a_1| > 0.5`` (else 0), the action first clipped to
+[-1, 1]. An episode ends with ``r = -100`` when the lander's body touches the ground
+(``game_over``) or ``|x| >= 1``, and with ``r = +100`` when Box2D puts the body to sleep.
+
+What is equal and what is not (``tests/test_envs_lunar_lander.py`` checks it on recorded
+transitions):
+
+- **equal**: the shaping and fuel terms of every non-terminal step (to float32 rounding,
+  about 1e-5), the out-of-bounds termination ``|x'| >= 1`` and its -100;
+- **crash, approximated**: gymnasium ends the episode on a contact of the body with the
+  ground, which the state does not show. Here the body is taken to touch the ground when
+  its lowest corner (the hull polygon rotated by the angle) is less than
+  ``contact_margin`` above the landing pad's height. Over the pad (where the ground is flat
+  at that height) every recorded crash is found, one or two steps before gymnasium ends
+  the episode (Box2D begins a contact at the start of the step after the overlap). The
+  terrain beside the pad is random, so there a descent below the pad's height counts as
+  a crash even over lower ground, and a crash into higher ground is missed (most crashes
+  of a random pilot, which touch down away from the pad);
+- **coming to rest, approximated**: gymnasium pays +100 once Box2D lets the body sleep,
+  after half a second below its sleep tolerances; here the lander is at rest as soon as a
+  leg touches the ground and every speed (``vx``, ``vy`` and the angular velocity, in the
+  observation's units) is at most ``rest_speed``: earlier than gymnasium, without the
+  timer the state does not hold. A recorded sleeping lander (speeds exactly 0) is at rest.
+
+As in gymnasium, coming to rest takes precedence over a crash.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+__all__ = [
+    "LUNAR_LANDER_PAD_HALF_WIDTH",
+    "LunarLanderReward",
+    "LunarLanderTermination",
+    "lunar_lander_fuel",
+    "lunar_lander_outcome",
+    "lunar_lander_shaping",
+]
+
+# gymnasium.envs.box2d.lunar_lander constants, in the observation's units.
+_SCALE = 30.0
+_HALF_HEIGHT = 400 / _SCALE / 2  # y_obs = (pos.y - pad_y - LEG_DOWN / SCALE) / _HALF_HEIGHT
+_LEG_DOWN = 18 / _SCALE
+_HULL = ((-14, 17), (-17, 0), (-17, -10), (17, -10), (17, 0), (14, 17))  # LANDER_POLY, pixels
+#: Half-width of the landing pad in the observation's x (between the two flags).
+LUNAR_LANDER_PAD_HALF_WIDTH = 0.2
+TERMINAL_REWARD = 100.0
+
+
+def lunar_lander_shaping(observation: torch.Tensor) -> torch.Tensor:
+    """The shaping potential of gymnasium of an observation ``[*B, 8]``, shape ``[*B]``.
+
+    Examples:
+        >>> s = torch.tensor([0.3, 0.4, 0.0, -0.5, 0.1, 0.0, 1.0, 0.0])
+        >>> round(lunar_lander_shaping(s).item(), 4)  # -100*0.5 - 100*0.5 - 100*0.1 + 10
+        -100.0
+    """
+    x, y, vx, vy, angle = observation[..., :5].unbind(-1)
+    legs = observation[..., 6] + observation[..., 7]
+    return (
+        -100.0 * torch.sqrt(x * x + y * y)
+        - 100.0 * torch.sqrt(vx * vx + vy * vy)
+        - 100.0 * angle.abs()
+        + 10.0 * legs
+    )
+
+
+def lunar_lander_fuel(action: torch.Tensor) -> torch.Tensor:
+    """Fuel cost ``0.3 m_power + 0.03 s_power`` of actions ``[*B, 2]`` (gymnasium's), ``[*B]``.
+
+    Examples:
+        >>> lunar_lander_fuel(torch.tensor([[1.0, 0.0], [0.0, -0.7], [-1.0, 0.4]]))
+        tensor([0.3000, 0.0210, 0.0000])
+    """
+    a = action.clamp(-1.0, 1.0)
+    main, side = a[..., 0], a[..., 1].abs()
+    m_power = torch.where(main > 0, (main.clamp(0.0, 1.0) + 1.0) * 0.5, torch.zeros_like(main))
+    s_power = torch.where(side > 0.5, side.clamp(0.5, 1.0), torch.zeros_like(side))
+    return 0.3 * m_power + 0.03 * s_power
+
+
+def lunar_lander_outcome(
+    observation: torch.Tensor, *, rest_speed: float = 0.01, contact_margin: float = 0.01
+) -> dict[str, torch.Tensor]:
+    """Which terminal condition a (next) observation ``[*B, 8]`` meets, each ``[*B]`` bool.
+
+    Returns ``out_of_bounds`` (``|x| >= 1``), ``crashed`` (the body's lowest corner less
+    than ``contact_margin`` above the pad's height, see the module docstring) and
+    ``at_rest`` (a leg down and every speed at most ``rest_speed``).
+
+    Examples:
+        >>> landed = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+        >>> hull_down = torch.tensor([0.0, -0.05, 0.0, -0.2, 0.0, 0.0, 1.0, 1.0])
+        >>> outcome = lunar_lander_outcome(torch.stack([landed, hull_down]))
+        >>> {k: v.tolist() for k, v in outcome.items()}
+        {'out_of_bounds': [False, False], 'crashed': [False, True], 'at_rest': [True, False]}
+    """
+    x, y, vx, vy, angle, spin = observation[..., :6].unbind(-1)
+    hull = _hull(observation.dtype, observation.device)
+    # height of each hull corner above the body's centre: (px, py) rotated by the angle
+    corner_dy = torch.stack([torch.sin(angle), torch.cos(angle)], -1) @ hull
+    height_above_pad = y * _HALF_HEIGHT + _LEG_DOWN + corner_dy.amin(-1)
+    speed = torch.maximum(torch.maximum(vx.abs(), vy.abs()), spin.abs())
+    leg_down = (observation[..., 6] > 0.5) | (observation[..., 7] > 0.5)
+    return {
+        "out_of_bounds": x.abs() >= 1.0,
+        "crashed": height_above_pad < contact_margin,
+        "at_rest": leg_down & (speed <= rest_speed),
+    }
+
+
+_HULLS: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+
+
+def _hull(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The hull's corners as a ``[2, 6]`` matrix ``(px, py)`` in metres, cached per dtype."""
+    key = (dtype, device)
+    if key not in _HULLS:
+        _HULLS[key] = torch.tensor(_HULL, dtype=dtype, device=device).T / _SCALE
+    return _HULLS[key]
+
+
+def _check_nonnegative(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+        raise ValueError(f"{name} must be a number >= 0, got {value!r}.")
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}.")
+    return float(value)
+
+
+class _FromState(nn.Module):
+    """Keys and outcome options shared by the reward and the termination."""
+
+    def __init__(
+        self,
+        *,
+        observation_key: NestedKey,
+        action_key: NestedKey,
+        rest_speed: float,
+        contact_margin: float,
+    ) -> None:
+        super().__init__()
+        self.observation_key = observation_key
+        self.action_key = action_key
+        self.rest_speed = _check_nonnegative("rest_speed", rest_speed)
+        self.contact_margin = _check_nonnegative("contact_margin", contact_margin)
+
+    def outcome(self, transition: TensorDictBase) -> dict[str, torch.Tensor]:
+        """:func:`lunar_lander_outcome` of the transition's next observation."""
+        return lunar_lander_outcome(
+            transition.get(("next", self.observation_key)),
+            rest_speed=self.rest_speed,
+            contact_margin=self.contact_margin,
+        )
+
+
+#: Where :class:`LunarLanderTermination` writes the outcome it decided on (in ``"next"``).
+OUTCOME_KEYS = ("out_of_bounds", "crashed", "at_rest")
+
+
+class LunarLanderTermination(_FromState):
+    """Terminated when out of bounds, crashed or at rest (:func:`lunar_lander_outcome`).
+
+    A :data:`~torchrl_bv.envs.TerminationFn` for :class:`~torchrl_bv.envs.ModelEnv`.
+
+    Keyword Args:
+        observation_key (NestedKey): defaults to ``"observation"``.
+        action_key (NestedKey): defaults to ``"action"`` (unused, kept for symmetry).
+        rest_speed (float): largest speed of a lander at rest. Defaults to ``0.01``.
+        contact_margin (float): height of the hull above the pad counted as contact.
+            Defaults to ``0.01`` (Box2D's polygon skin).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> s = torch.zeros(2, 8); s2 = torch.zeros(2, 8); s2[0, 0] = 1.2; s2[1, 1] = 0.5
+        >>> t = TensorDict(observation=s, action=torch.zeros(2, 2), batch_size=[2])
+        >>> t["next", "observation"] = s2
+        >>> LunarLanderTermination()(t).squeeze(-1).tolist()
+        [True, False]
+    """
+
+    def __init__(
+        self,
+        *,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        rest_speed: float = 0.01,
+        contact_margin: float = 0.01,
+    ) -> None:
+        super().__init__(
+            observation_key=observation_key,
+            action_key=action_key,
+            rest_speed=rest_speed,
+            contact_margin=contact_margin,
+        )
+
+    def forward(self, transition: TensorDictBase) -> torch.Tensor:
+        """``[*B, 1]`` bool: the transition ends the episode.
+
+        Also writes the three flags of :func:`lunar_lander_outcome` into ``transition``
+        (``("next", "out_of_bounds")``, ...), so that :class:`LunarLanderReward`, called
+        after it by :class:`~torchrl_bv.envs.ModelEnv`, pays for the same outcome.
+        """
+        outcome = self.outcome(transition)
+        for name in OUTCOME_KEYS:
+            transition.set(("next", name), outcome[name])
+        ended = outcome["out_of_bounds"] | outcome["crashed"] | outcome["at_rest"]
+        return ended.unsqueeze(-1)
+
+
+class LunarLanderReward(_FromState):
+    """gymnasium's LunarLander-v3 reward from ``(s, a, s')`` (see the module docstring).
+
+    ``shaping(s') - shaping(s) - fuel(a)``, replaced by -100 (out of bounds, crashed) or +100
+    (at rest, which takes precedence) on a terminal step, as in gymnasium. A
+    :data:`~torchrl_bv.envs.RewardFn` for :class:`~torchrl_bv.envs.ModelEnv`. The terminal
+    outcome is the one :class:`LunarLanderTermination` wrote into the transition when it
+    ran first (so reward and termination agree), else computed with this module's options.
+
+    Keyword Args:
+        observation_key (NestedKey): defaults to ``"observation"``.
+        action_key (NestedKey): defaults to ``"action"``.
+        rest_speed (float): as :class:`LunarLanderTermination`. Defaults to ``0.01``.
+        contact_margin (float): as :class:`LunarLanderTermination`. Defaults to ``0.01``.
+        terminal_reward (float): the size of the terminal reward. Defaults to ``100.0``
+            (gymnasium's).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> s = torch.tensor([[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+        >>> s2 = torch.tensor([[0.0, 0.9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+        >>> t = TensorDict(observation=s, action=torch.tensor([[1.0, 0.0]]), batch_size=[1])
+        >>> t["next", "observation"] = s2
+        >>> LunarLanderReward()(t)  # 10 closer, main engine full: 10 - 0.3
+        tensor([[9.7000]])
+    """
+
+    def __init__(
+        self,
+        *,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        rest_speed: float = 0.01,
+        contact_margin: float = 0.01,
+        terminal_reward: float = TERMINAL_REWARD,
+    ) -> None:
+        super().__init__(
+            observation_key=observation_key,
+            action_key=action_key,
+            rest_speed=rest_speed,
+            contact_margin=contact_margin,
+        )
+        self.terminal_reward = _check_nonnegative("terminal_reward", terminal_reward)
+
+    def forward(self, transition: TensorDictBase) -> torch.Tensor:
+        """``[*B, 1]``: the reward of each transition."""
+        obs = transition.get(self.observation_key)
+        next_obs = transition.get(("next", self.observation_key))
+        reward = (
+            lunar_lander_shaping(next_obs)
+            - lunar_lander_shaping(obs)
+            - lunar_lander_fuel(transition.get(self.action_key).to(obs.dtype))
+        )
+        written = [transition.get(("next", name), None) for name in OUTCOME_KEYS]
+        if any(flag is None for flag in written):
+            outcome = self.outcome(transition)
+        else:  # the termination's verdict (LunarLanderTermination ran first)
+            outcome = dict(zip(OUTCOME_KEYS, written))
+        failed = outcome["out_of_bounds"] | outcome["crashed"]
+        reward = torch.where(failed, torch.full_like(reward, -self.terminal_reward), reward)
+        reward = torch.where(
+            outcome["at_rest"], torch.full_like(reward, self.terminal_reward), reward
+        )
+        return reward.unsqueeze(-1)

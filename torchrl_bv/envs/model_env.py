@@ -1,0 +1,382 @@
+"""A trained world model as a batched torchrl environment, for planning (imagined rollouts)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.model_based import ModelBasedEnvBase
+
+__all__ = ["ModelEnv", "RewardFn", "TerminationFn"]
+
+#: ``reward(transition) -> Tensor[*B, 1]``: ``transition`` holds the current observation,
+#: the action and the predicted ``("next", observation)`` under the world model's keys
+#: (the dataset layout of ``docs/architecture.md``, section 1). It is called after the
+#: termination, on the same transition, which the termination may have annotated (e.g.
+#: :class:`~torchrl_bv.envs.LunarLanderTermination` writes why the episode ended).
+RewardFn = Callable[[TensorDictBase], torch.Tensor]
+#: ``termination(transition) -> BoolTensor[*B, 1]``, read like :data:`RewardFn`.
+TerminationFn = Callable[[TensorDictBase], torch.Tensor]
+
+
+class _ImaginedStep(TensorDictModuleBase):
+    """``(observation, action) -> (next observation, reward, terminated, done)`` of one step.
+
+    The ``world_model`` of :class:`ModelEnv`'s torchrl base class: its ``_step`` calls it
+    on the input TensorDict and keeps the observation, reward and done entries.
+    """
+
+    def __init__(self, env: ModelEnv) -> None:
+        super().__init__()
+        self.group = env._group
+        self._env = [env]  # not a submodule: the env owns the world model
+        keys = env.tensor_keys
+        self.in_keys = [env.observation_key, keys.action]
+        self.out_keys = [env.observation_key, keys.reward, keys.terminated, keys.done]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        env = self._env[0]
+        keys = env.tensor_keys
+        env.model_calls += 1
+        env.model_samples += tensordict.batch_size.numel()
+        transition = env.transition(tensordict)
+        next_obs = transition.get(("next", env.observation_key))
+        shape = (*tensordict.batch_size, 1)
+        # the termination first: it may annotate the transition for the reward
+        if env.termination_fn is None:
+            terminated = torch.zeros(shape, dtype=torch.bool, device=next_obs.device)
+        else:
+            terminated = env.termination_fn(transition).to(torch.bool).reshape(shape)
+        reward = env.reward_fn(transition).to(next_obs.dtype).reshape(shape)
+        tensordict.set(env.observation_key, next_obs)
+        tensordict.set(keys.reward, reward)
+        tensordict.set(keys.terminated, terminated)
+        tensordict.set(keys.done, terminated.clone())
+        return tensordict
+
+
+class ModelEnv(ModelBasedEnvBase):
+    """A world model as a torchrl environment: batched imagined steps on its device and dtype.
+
+    One step predicts the next observation from the observation and the action (the mean of
+    the predicted Gaussian, or a sample with ``sample=True``), then computes the reward and
+    the termination from the transition with the functions given. The environment is a
+    :class:`~torchrl.envs.model_based.ModelBasedEnvBase`: it accepts any batch size (every
+    entry of the batch is one imagined trajectory), so torchrl's planners
+    (:class:`~torchrl.modules.CEMPlanner`, :class:`~torchrl.modules.MPPIPlanner`) roll out
+    their whole population with one model call per step. :attr:`model_calls` counts the
+    imagined steps (one model call each) and :attr:`model_samples` the transitions predicted.
+
+    The model must have one agent group (a :class:`~torchrl_bv.modules.GaussianWorldModel`,
+    or any :class:`~torchrl_bv.modules.ProbabilisticWorldModel` with one group); plan for one
+    group of a :class:`~torchrl_bv.modules.MultiGroupWorldModel` by passing that group's
+    model (``model.groups["adversary"]``). torchrl's planners write the root ``"action"``
+    key, so the environment's action is ``"action"`` whatever the model's action key is:
+
+    - continuous actions: ``"action"`` is the model's action (flattened for a group of
+      agents), bounded by ``action_bounds`` when given (the planners clip their samples);
+    - discrete actions (``discrete_actions=True`` on the model): ``"action"`` holds one
+      unbounded *score* per move and agent, flat (``[A * n]``: torchrl's planners need a 1-D
+      action), and each agent's move is the argmax of its scores, an index under the
+      model's own action key, as in the datasets.
+
+    Args:
+        world_model (nn.Module): the trained model (one group).
+        reward (callable): :data:`RewardFn`, e.g.
+            :class:`~torchrl_bv.envs.LunarLanderReward`.
+        termination (callable, optional): :data:`TerminationFn`; ``None`` never terminates.
+
+    Keyword Args:
+        sample (bool): step with a sample of the predicted Gaussian instead of its mean.
+            Defaults to ``False`` (the mean).
+        action_bounds (tuple of float, optional): ``(low, high)`` of continuous actions.
+        observation_shape (tuple of int, optional): one observation's shape; defaults to
+            ``(n_agents, observation_dim)`` or ``(observation_dim,)`` of the model.
+        action_shape (tuple of int, optional): shape of the model's action; defaults to
+            ``(n_agents, action_dim)`` or ``(action_dim,)`` of the model. The environment's
+            ``"action"`` is that shape flattened (torchrl's planners need a 1-D action).
+        start_states (TensorDictBase, optional): observations ``[N]`` that :meth:`reset`
+            draws from when it is not given the start observation.
+        batch_size (torch.Size, optional): the environment's batch size (``reset`` without a
+            TensorDict returns that many start states). Defaults to ``[]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> model = GaussianWorldModel(3, 1, hidden_sizes=(8,))
+        >>> env = ModelEnv(model, lambda t: -t["next", "observation"].norm(dim=-1, keepdim=True),
+        ...                action_bounds=(-1.0, 1.0))
+        >>> start = TensorDict(observation=torch.zeros(5, 3), batch_size=[5])
+        >>> rollout = env.rollout(4, tensordict=env.reset(start), auto_reset=False)
+        >>> rollout["next", "reward"].shape  # 5 imagined trajectories of 4 steps
+        torch.Size([5, 4, 1])
+        >>> obs, action = rollout["observation"][:, 0], rollout["action"][:, 0]
+        >>> torch.equal(rollout["next", "observation"][:, 0], model.predict(obs, action)[0])
+        True
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys the environment writes besides the model's observation.
+
+        Attributes:
+            action (NestedKey): the planners' action. Defaults to ``"action"`` (torchrl's
+                planners write that key; change it only for your own planner).
+            reward (NestedKey): the reward. Defaults to ``"reward"``.
+            terminated (NestedKey): the termination flag. Defaults to ``"terminated"``.
+            done (NestedKey): done (= terminated: an imagined episode is never truncated).
+                Defaults to ``"done"``.
+        """
+
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        terminated: NestedKey = "terminated"
+        done: NestedKey = "done"
+
+    def __init__(
+        self,
+        world_model: torch.nn.Module,
+        reward: RewardFn,
+        termination: TerminationFn | None = None,
+        *,
+        sample: bool = False,
+        action_bounds: tuple[float, float] | None = None,
+        observation_shape: tuple[int, ...] | None = None,
+        action_shape: tuple[int, ...] | None = None,
+        start_states: TensorDictBase | None = None,
+        batch_size: torch.Size | None = None,
+    ) -> None:
+        submodels = getattr(world_model, "submodels", None)
+        groups = list(submodels()) if callable(submodels) else []
+        if len(groups) != 1:
+            raise ValueError(
+                "world_model must be a world model with one agent group (e.g. a "
+                "GaussianWorldModel; for a MultiGroupWorldModel pass the group to plan for, "
+                f"model.groups[name]), got {type(world_model).__name__} with "
+                f"{len(groups)} groups."
+            )
+        if not callable(reward):
+            raise ValueError(f"reward must be callable, got {type(reward).__name__}.")
+        if termination is not None and not callable(termination):
+            raise ValueError(
+                f"termination must be callable or None, got {type(termination).__name__}."
+            )
+        if not isinstance(sample, bool):
+            raise ValueError(f"sample must be a bool, got {sample!r}.")
+        group = groups[0]
+        discrete = bool(getattr(group, "discrete_actions", False))
+        if action_bounds is not None:
+            if discrete:
+                raise ValueError(
+                    "action_bounds is for continuous actions; the model's are discrete."
+                )
+            low, high = (float(b) for b in action_bounds)
+            if not low < high:
+                raise ValueError(
+                    f"action_bounds must be (low, high) with low < high, got {action_bounds!r}."
+                )
+        observation_shape = _shape("observation_shape", observation_shape, group, "observation_dim")
+        # torchrl's planners index their candidate and time dims from the end assuming a
+        # 1-D action (CEMPlanner's K_DIM = len(action_spec.shape) - 4), so the action of a
+        # group of agents is flat, [A * n], and is reshaped to [A, n] for the model.
+        model_action_shape = _shape("action_shape", action_shape, group, "action_dim")
+        action_shape = (math.prod(model_action_shape),)
+        tensor = next(iter(world_model.parameters()), None)
+        if tensor is None:
+            tensor = next(iter(world_model.buffers()), torch.zeros(()))
+        super().__init__(_Placeholder(), device=tensor.device, batch_size=batch_size)
+        self.dtype = tensor.dtype
+        self._tensor_keys = self._AcceptedKeys()
+        self._group = group
+        self.model = world_model
+        self.reward_fn = reward
+        self.termination_fn = termination
+        self.sample = sample
+        self.discrete_actions = discrete
+        self.observation_shape = observation_shape
+        self.model_action_shape = model_action_shape
+        self.start_states = start_states
+        self.model_calls = 0  # imagined steps taken (one model call each), for cost accounting
+        self.model_samples = 0  # transitions predicted by those calls
+        self.world_model = _ImaginedStep(self)
+        self._make_specs(observation_shape, action_shape, action_bounds)
+
+    # ------------------------------------------------------------------ keys
+    @property
+    def tensor_keys(self) -> _AcceptedKeys:
+        """The keys the environment writes besides the observation (see :meth:`set_keys`)."""
+        return self._tensor_keys
+
+    def set_keys(self, **kwargs: NestedKey) -> ModelEnv:
+        """Renames the action, reward, terminated or done key; returns ``self``.
+
+        Raises:
+            ValueError: for a name that is not a field of ``_AcceptedKeys``.
+        """
+        accepted = {f.name for f in fields(self._AcceptedKeys)}
+        unknown = set(kwargs) - accepted
+        if unknown:
+            raise ValueError(
+                f"{sorted(unknown)} are not accepted keys; accepted keys are {sorted(accepted)}."
+            )
+        for name, value in kwargs.items():
+            setattr(self._tensor_keys, name, value)
+        self.world_model = _ImaginedStep(self)
+        self._make_specs(self.observation_shape, self._action_shape, self._action_bounds)
+        return self
+
+    @property
+    def observation_key(self) -> NestedKey:
+        """The world model's observation key, the environment's only observation."""
+        return self._group.tensor_keys.observation
+
+    @property
+    def model_action_key(self) -> NestedKey:
+        """The world model's action key (where :meth:`transition` puts the action)."""
+        return self._group.tensor_keys.action
+
+    def _make_specs(
+        self,
+        observation_shape: tuple[int, ...],
+        action_shape: tuple[int, ...],
+        action_bounds: tuple[float, float] | None,
+    ) -> None:
+        self._action_shape, self._action_bounds = action_shape, action_bounds
+        keys, batch = self._tensor_keys, self.batch_size
+        spec = {"device": self.device, "dtype": self.dtype}
+        self.observation_spec = Composite(
+            {self.observation_key: Unbounded((*batch, *observation_shape), **spec)},
+            shape=batch,
+        )
+        if action_bounds is None:
+            action = Unbounded((*batch, *action_shape), **spec)
+        else:
+            action = Bounded(*action_bounds, (*batch, *action_shape), **spec)
+        self.full_action_spec = Composite({keys.action: action}, shape=batch)
+        self.full_reward_spec = Composite(
+            {keys.reward: Unbounded((*batch, 1), **spec)}, shape=batch
+        )
+        flag = Categorical(2, (*batch, 1), dtype=torch.bool, device=self.device)
+        self.full_done_spec = Composite(
+            {keys.done: flag.clone(), keys.terminated: flag.clone()}, shape=batch
+        )
+
+    # ------------------------------------------------------------- stepping
+    def model_action(self, action: torch.Tensor) -> torch.Tensor:
+        """The model's action for the environment's flat ``action`` (argmax index if discrete).
+
+        Examples:
+            >>> from torchrl_bv.modules import GaussianWorldModel
+            >>> group = GaussianWorldModel(16, 5, group="adversary", n_agents=3,
+            ...                            discrete_actions=True, hidden_sizes=(8,))
+            >>> env = ModelEnv(group, lambda t: t["next", "adversary", "observation"][..., :1, 0])
+            >>> scores = torch.zeros(15); scores[[4, 5 + 1, 10 + 3]] = 1.0  # up, left, down
+            >>> env.model_action(scores)
+            tensor([4, 1, 3])
+        """
+        action = action.reshape(*action.shape[:-1], *self.model_action_shape)
+        return action.argmax(-1) if self.discrete_actions else action
+
+    @torch.no_grad()
+    def predict(self, transition: TensorDictBase) -> torch.Tensor:
+        """The next observation: the predicted mean, or a sample with ``sample=True``.
+
+        Uses the model's ``predict(observation, action) -> (loc, scale)`` when it has one
+        (:class:`~torchrl_bv.modules.GaussianWorldModel`), else its ``get_dist``.
+        """
+        group = self._group
+        keys = group.tensor_keys
+        if hasattr(group, "predict"):
+            obs, action = transition.get(keys.observation), transition.get(keys.action)
+            loc, scale = group.predict(obs, action)
+            return loc + scale * torch.randn_like(loc) if self.sample else loc
+        dist = group.get_dist(transition)
+        return dist.sample() if self.sample else dist.mean
+
+    def transition(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The imagined transition from ``tensordict`` (observation and ``"action"``).
+
+        Returns a TensorDict in the dataset layout, as the reward and termination read it:
+        the observation, the model's action (an index for discrete actions) and the
+        predicted ``("next", observation)``.
+        """
+        obs_key = self.observation_key
+        transition = TensorDict(
+            {
+                obs_key: tensordict.get(obs_key),
+                self.model_action_key: self.model_action(tensordict.get(self._tensor_keys.action)),
+            },
+            batch_size=tensordict.batch_size,
+            device=tensordict.device,
+        )
+        transition.set(("next", obs_key), self.predict(transition))
+        return transition
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        obs_key = self.observation_key
+        if tensordict is not None and obs_key in tensordict.keys(True):
+            obs = tensordict.get(obs_key)
+            batch = tensordict.batch_size
+        elif self.start_states is not None:
+            batch = self._reset_batch(tensordict)
+            index = torch.randint(len(self.start_states), batch, device=self.start_states.device)
+            obs = self.start_states.get(obs_key)[index]
+        elif tensordict is not None and "_reset" in tensordict:
+            # torchrl's rollout resets the imagined trajectories that ended (the planners
+            # roll every candidate for the whole horizon and ignore rewards after its end):
+            # with nowhere to restart from, they restart from a zero observation.
+            batch = tensordict.batch_size
+            obs = torch.zeros((*batch, *self.observation_shape))
+        else:
+            raise ValueError(
+                f"ModelEnv.reset needs the start observation: pass a TensorDict holding "
+                f"{obs_key!r}, or give the environment start_states."
+            )
+        obs = obs.to(device=self.device, dtype=self.dtype)
+        flags = torch.zeros((*batch, 1), dtype=torch.bool, device=self.device)
+        keys = self._tensor_keys
+        return TensorDict(
+            {obs_key: obs, keys.done: flags, keys.terminated: flags.clone()},
+            batch_size=batch,
+            device=self.device,
+        )
+
+    def _reset_batch(self, tensordict: TensorDictBase | None) -> torch.Size:
+        return self.batch_size if tensordict is None else tensordict.batch_size
+
+    def _set_seed(self, seed: int | None) -> None:
+        """Imagined steps draw from torch's global generator: seed it with ``torch.manual_seed``."""
+
+
+class _Placeholder(TensorDictModuleBase):
+    """Stands in for the step module until the environment's keys are known."""
+
+    in_keys: list = []
+    out_keys: list = []
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("ModelEnv is not initialised.")
+
+
+def _shape(
+    name: str, given: tuple[int, ...] | None, group: object, dim_attr: str
+) -> tuple[int, ...]:
+    if given is not None:
+        shape = tuple(int(s) for s in given)
+        if not shape or any(s < 1 for s in shape):
+            raise ValueError(f"{name} must be a non-empty tuple of positive ints, got {given!r}.")
+        return shape
+    dim = getattr(group, dim_attr, None)
+    if not isinstance(dim, int):
+        raise ValueError(
+            f"{name} must be given: the world model has no {dim_attr} attribute to read it from."
+        )
+    n_agents = getattr(group, "n_agents", None)
+    return (dim,) if n_agents is None else (int(n_agents), dim)
