@@ -13,6 +13,8 @@ everywhere::
     torchrl-bv sweep study=lunar_lander_weighted        # a preset grid of the reference study
     torchrl-bv sweep recipe=lunar_lander/mean,lunar_lander/spmo_mo seed=0,1 hydra/launcher=ray_local
     torchrl-bv report sweeps/lunar_lander_weighted
+    torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 \
+        yardsticks=[heuristic,random]          # closed-loop MPC with every trained model
 
 ``train --cfg job`` prints the composed configuration, ``train --help`` lists the config
 groups (Hydra's own flags). User errors end with one line on stderr and exit status 2
@@ -43,8 +45,8 @@ from torchrl_bv.environments import ENV_NAMES
 __all__ = ["main"]
 
 PROG = "torchrl-bv"
-COMMANDS = ("collect", "train", "sweep", "report")
-USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
+COMMANDS = ("collect", "train", "sweep", "report", "evaluate")
+USAGE = f"""usage: {PROG} {{collect,train,sweep,report,evaluate}} [ARGS...]
 
   collect ENV [key=value ...]   collect a dataset (ENV: {" | ".join(ENV_NAMES)});
                                 --out DIR, --size N, --seed S, --operator scripted|keyboard,
@@ -53,9 +55,11 @@ USAGE = f"""usage: {PROG} {{collect,train,sweep,report}} [ARGS...]
                                 train one model (RUN_DIR: continue that run)
   sweep [key=a,b ...]           Hydra multirun over the given grid (resumable)
   report DIR [--out OUT]        figures and tables of a run or sweep directory
+  evaluate DIR [key=value ...]  closed-loop episodes with MPC on every trained model of DIR
+                                (planner=cem|mppi, episodes=N, yardsticks=[heuristic,random])
 
 Run `{PROG} COMMAND --help` for the options of a command (Hydra's help for
-collect/train/sweep: config groups and their choices).
+collect/train/sweep/evaluate: config groups and their choices).
 """
 ENV_CHOICES = ENV_NAMES  # the registry's names (torchrl_bv.environments)
 USER_ERROR_STATUS = 2  # a user error (one line on stderr); 3: a run diverged (RunDivergedError)
@@ -64,6 +68,7 @@ _INTERRUPTED = {  # what Ctrl-C leaves behind, per command
     "sweep": "finished runs and epochs are kept, run the same sweep again to continue",
     "collect": "no dataset was written (it is written whole at the end), run it again",
     "report": "the report was not completed, run it again",
+    "evaluate": "finished episodes are kept in evaluation.json, run it again to continue",
 }
 
 
@@ -270,6 +275,12 @@ def _collect_task(cfg: Any) -> Any:
     return _guard(collect_task, cfg)
 
 
+def _evaluate_task(cfg: Any) -> Any:
+    from torchrl_bv.experiment.closed_loop import evaluate_task
+
+    return _guard(evaluate_task, cfg)
+
+
 def _check_flags(command: str, args: Sequence[str]) -> None:
     """An unknown ``--option`` gets one line instead of Hydra's whole usage text."""
     from hydra._internal.utils import get_args_parser
@@ -290,12 +301,14 @@ def _run_hydra(
 ) -> int:
     import hydra
 
+    from torchrl_bv.experiment.evaluate_schema import register_evaluate_schema
     from torchrl_bv.experiment.rundir import register_resolvers
     from torchrl_bv.experiment.schema import register_schemas
     from torchrl_bv.recipes import SEARCH_PATH
 
     _check_flags(command, args)
     register_schemas()
+    register_evaluate_schema()
     register_resolvers()
     entry = hydra.main(config_path=SEARCH_PATH, config_name=config_name, version_base="1.3")(task)
     jobs = _JobLineFilter(sys.stderr)
@@ -449,6 +462,18 @@ def _sweep_args(args: list[str]) -> list[str]:
     return [*extra, *args]
 
 
+def _evaluate_args(args: list[str]) -> list[str]:
+    """``evaluate DIR [overrides]``: the directory as the ``dir=`` override.
+
+    Examples:
+        >>> _evaluate_args(["runs/mine", "episodes=3"])
+        ["dir='runs/mine'", 'episodes=3']
+    """
+    if not args or not _is_run_dir_argument(args[0]) or args[0].startswith("dir="):
+        return args
+    return [f"dir={hydra_quote(args[0])}", *args[1:]]
+
+
 _COLLECT_OPTIONS = ("out", "size", "seed", "operator")
 
 
@@ -527,6 +552,8 @@ def _dispatch(argv: list[str]) -> int:
         return _run_hydra("sweep", "train", _train_task, _sweep_args(args))
     if command == "collect":
         return _run_hydra("collect", "collect", _collect_task, _collect_args(args))
+    if command == "evaluate":
+        return _run_hydra("evaluate", "evaluate", _evaluate_task, _evaluate_args(args))
     return _report(args)
 
 

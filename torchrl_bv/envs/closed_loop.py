@@ -170,7 +170,7 @@ def predator_prey_metrics(episode: TensorDictBase) -> dict[str, Any]:
     """Capture statistics of one predator-prey episode (the output of :func:`run_episode`).
 
     A step captures when a predator is within the capture radius of the prey after it
-    (mpe2 pays each predator +10 per such contact). ``captured``: some step did;
+    (mpe2 pays each predator +10 per such contact). ``capture``: some step did;
     ``capture_step``: the first one, counted from 1 (``None`` without a capture);
     ``captures``: predator-prey contacts summed over the steps; ``return``: one predator's
     summed reward (all predators get the same); ``steps``.
@@ -183,7 +183,7 @@ def predator_prey_metrics(episode: TensorDictBase) -> dict[str, Any]:
     return {
         "return": float(reward.double().sum()),
         "steps": int(episode.shape[0]),
-        "captured": bool(hits.numel() > 0),
+        "capture": bool(hits.numel() > 0),
         "capture_step": int(hits[0]) + 1 if hits.numel() else None,
         "captures": int(contacts.sum()),
     }

@@ -1,0 +1,8 @@
+# torchrl's CEMPlanner (cross-entropy method) on the world model as a torchrl environment.
+# Defaults sized for a CPU: 3 x 10 = 30 batched model calls per real step (about 30 ms here).
+name: cem                 # cem | mppi
+horizon: 10               # imagined steps per candidate plan (torchrl planning_horizon)
+population: 100           # candidate plans per iteration, rolled out as one batch (num_candidates)
+iterations: 3             # refits of the Gaussian over action sequences (optim_steps)
+elites: 10                # best candidates that refit it (top_k), <= population
+temperature: 1.0          # (MPPI only) inverse temperature of the return weights

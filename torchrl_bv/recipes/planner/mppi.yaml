@@ -1,0 +1,8 @@
+# torchrl's MPPIPlanner on the world model as a torchrl environment; the "advantage" of a
+# candidate is its return over the horizon (torchrl_bv.envs.PlannedReturn, no value network).
+name: mppi                # cem | mppi
+horizon: 10               # imagined steps per candidate plan (torchrl planning_horizon)
+population: 100           # candidate plans per iteration, rolled out as one batch (num_candidates)
+iterations: 3             # refits of the Gaussian over action sequences (optim_steps)
+elites: 10                # best candidates, weighted by exp(temperature * return) (top_k)
+temperature: 0.1          # inverse temperature of the return weights (returns are in reward units)
