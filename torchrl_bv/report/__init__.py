@@ -9,7 +9,9 @@
 - ``alpha_curves_<env>.png``: alpha-bar per epoch;
 - ``test_metrics_<env>.png``: the test-split metrics of ``results.json``;
 - ``report.md``: the tables (mean ± 95% CI half-width over seeds) and links to the figures;
-- ``summary.json``: the same numbers at full precision.
+- ``summary.json``: the same numbers at full precision;
+- with ``evaluation.json`` files of ``torchrl-bv evaluate`` below the directory, a closed-loop
+  section, ``closed_loop_<env>.png`` and ``closed_loop.json`` (:mod:`.evaluation`).
 
 Runs whose ``results.json`` records a divergence
 (:mod:`torchrl_bv.experiment.divergence`) are left out of the tables and figures (their NLL
@@ -25,6 +27,7 @@ from pathlib import Path
 
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.files import atomic_write_text
+from torchrl_bv.report.evaluation import closed_loop_section
 from torchrl_bv.report.figures import alpha_curves, alpha_vs_w, box_plots, metric_bars
 from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
 from torchrl_bv.report.stats import mean_ci95
@@ -151,6 +154,7 @@ def make_report(
             ],
             "",
         ]
+    lines += closed_loop_section(directory, out)
     atomic_write_text(out / "report.md", "\n".join(lines))
     summary = [
         {

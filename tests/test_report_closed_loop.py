@@ -1,0 +1,94 @@
+"""``torchrl-bv report`` picks up evaluation.json: a closed-loop table and figure per method."""
+
+import json
+import math
+import statistics
+
+from matplotlib import image as mpimg
+
+from torchrl_bv.report import make_report
+from torchrl_bv.report.stats import t_quantile_975
+
+SEEDS = (0, 1, 2)
+
+
+def _episode(i, success, ret):
+    return {
+        "episode": i,
+        "seed": 1000 + i,
+        "return": ret,
+        "steps": 100,
+        "success": success,
+        "crashed": not success,
+        "out_of_bounds": False,
+        "timeout": False,
+        "final_distance": 0.1,
+        "planning_cpu_seconds": 2.0,
+        "model_calls_per_step": 30.0,
+        "model_open_loop_nll_h10": 5.0,
+    }
+
+
+def _write(path, episodes, *, method, run_seed=None, policy="cem"):
+    from torchrl_bv.experiment.closed_loop import summarise_episodes
+
+    path.mkdir(parents=True, exist_ok=True)
+    record = {
+        "format": 1,
+        "method": method,
+        "settings": {"env": "lunar_lander", "policy": policy, "seed": 1000, "max_steps": 400},
+        "summary": summarise_episodes(episodes),
+        "episodes": episodes,
+    }
+    if run_seed is not None:
+        record |= {"run_seed": run_seed, "setting": "H=10"}
+    (path / "evaluation.json").write_text(json.dumps(record))
+
+
+def test_report_tables_closed_loop_success_over_seeds(tmp_path, fake_run_factory):
+    root = tmp_path / "sweep"
+    success = {"Mean": (0.0, 0.5, 0.5), "SPMO+MO": (1.0, 0.5, 1.0)}  # per seed
+    for method, rates in success.items():
+        for seed, rate in zip(SEEDS, rates):
+            run = fake_run_factory(
+                root / method / f"seed={seed}",
+                label=method,
+                horizon=10,
+                seed=seed,
+                test={"nll_mean": 0.0},
+            )
+            episodes = [_episode(i, i < 2 * rate, 10.0 * seed + i) for i in range(2)]
+            _write(run, episodes, method=method, run_seed=seed)
+    yardstick = root / "yardsticks" / "lunar_lander" / "heuristic"
+    _write(
+        yardstick,
+        [_episode(i, i != 1, 200.0 + i) for i in range(4)],
+        method="heuristic",
+        policy="heuristic",
+    )
+    out = make_report(root)
+    md = (out / "report.md").read_text()
+    section = md.split("## Closed loop", 1)[1]
+    rows = {line.split(" | ")[1]: line for line in section.splitlines() if line.startswith("| ")}
+    # SPMO+MO success per seed 1, 0.5, 1: mean 0.8333, CI t(2) * sd / sqrt(3)
+    half = t_quantile_975(2) * statistics.stdev([1.0, 0.5, 1.0]) / math.sqrt(3)
+    assert f"0.8333 ± {half:.3g}" in rows["SPMO+MO (H=10)"]
+    assert "3 seeds x 2 episodes" in rows["SPMO+MO (H=10)"]
+    # the heuristic: 3 of 4 episodes, CI over the episodes; no planning cost
+    half = t_quantile_975(3) * statistics.stdev([1.0, 0.0, 1.0, 1.0]) / 2
+    assert f"0.75 ± {half:.3g}" in rows["-"] and "4 episodes" in rows["-"]
+    assert "| 20 ± 0 | 30 ± 0 |" in rows["Mean (H=10)"]  # 2 s planning over 100 steps: 20 ms
+    figure = out / "closed_loop_lunar_lander.png"
+    assert figure.is_file() and mpimg.imread(figure).shape[0] > 100
+    assert "closed_loop_lunar_lander.png" in section
+    stats = json.loads((out / "closed_loop.json").read_text())
+    spmo = next(s for s in stats if s["method"] == "SPMO+MO")
+    assert math.isclose(spmo["stats"]["success_rate"]["mean"], 2.5 / 3)
+    assert spmo["stats"]["success_rate"]["n"] == 3
+
+
+def test_report_without_evaluations_has_no_closed_loop_section(tmp_path, fake_run_factory):
+    run = fake_run_factory(tmp_path / "run", test={"nll_mean": 0.0})
+    out = make_report(run)
+    assert "Closed loop" not in (out / "report.md").read_text()
+    assert not list(out.glob("closed_loop*"))

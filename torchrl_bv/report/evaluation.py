@@ -1,0 +1,294 @@
+"""The closed-loop part of a report: ``evaluation.json`` files of ``torchrl-bv evaluate``.
+
+Every ``evaluation.json`` below the report's directory is read: those beside a run's
+``results.json`` (a planner on that run's model) and the yardsticks' (``yardsticks/<env>/
+<name>/``). Models are grouped by (environment, planner, method, meta-objective setting);
+a cell is the mean over the group's runs (training seeds) of each run's episode mean, with
+the half-width of its 95% confidence interval. A yardstick has no training seed: its
+cell is the mean over its episodes with their 95% CI. Written into the report:
+
+- ``closed_loop_<env>.png``: one panel per metric (success / capture rate, crash rate,
+  return), one bar per group with the CI as whiskers;
+- a section of ``report.md`` with the same numbers, the planning cost per real step and the
+  model's open-loop NLL along the executed trajectories;
+- ``closed_loop.json``: the numbers at full precision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from matplotlib.figure import Figure
+
+from torchrl_bv.experiment.errors import RunDirectoryError
+from torchrl_bv.files import atomic_write_text
+from torchrl_bv.report.figures import _save, _slug
+from torchrl_bv.report.stats import mean_ci95
+from torchrl_bv.report.summary import format_stat
+
+__all__ = [
+    "CLOSED_LOOP_METRICS",
+    "EvaluationGroup",
+    "closed_loop_section",
+    "find_evaluations",
+    "group_evaluations",
+]
+
+EVALUATION_FILE = "evaluation.json"
+FIGURE_PREFIX = "closed_loop"
+
+# (column title, summary key of evaluation.json, per-episode key), per environment.
+CLOSED_LOOP_METRICS: dict[str, tuple[tuple[str, str, str], ...]] = {
+    "lunar_lander": (
+        ("success", "success_rate", "success"),
+        ("crash", "crashed_rate", "crashed"),
+        ("out of bounds", "out_of_bounds_rate", "out_of_bounds"),
+        ("timeout", "timeout_rate", "timeout"),
+        ("return", "return_mean", "return"),
+        ("final distance", "final_distance_mean", "final_distance"),
+        ("steps", "steps_mean", "steps"),
+        ("plan CPU ms/step", "planning_cpu_ms_per_step", ""),
+        ("model calls/step", "model_calls_per_step_mean", "model_calls_per_step"),
+        ("open-loop NLL H=10", "model_open_loop_nll_h10_mean", "model_open_loop_nll_h10"),
+    ),
+    "predator_prey": (
+        ("capture", "capture_rate", "capture"),
+        ("first capture step", "capture_step_mean", "capture_step"),
+        ("captures", "captures_mean", "captures"),
+        ("return", "return_mean", "return"),
+        ("plan CPU ms/step", "planning_cpu_ms_per_step", ""),
+        ("model calls/step", "model_calls_per_step_mean", "model_calls_per_step"),
+        ("open-loop NLL H=10", "model_open_loop_nll_h10_mean", "model_open_loop_nll_h10"),
+    ),
+}
+_FIGURE_METRICS = {
+    "lunar_lander": ("success_rate", "crashed_rate", "return_mean"),
+    "predator_prey": ("capture_rate", "capture_step_mean", "return_mean"),
+}
+
+
+@dataclass
+class EvaluationRecord:
+    """One ``evaluation.json``: a planner on one run's model, or a yardstick."""
+
+    path: Path
+    env: str
+    policy: str
+    method: str
+    setting: str
+    run_seed: int | None
+    summary: dict[str, Any]
+    episodes: list[dict[str, Any]]
+    diverged: bool = False
+
+    @property
+    def is_yardstick(self) -> bool:
+        """A policy without a model (``heuristic``, ``random``)."""
+        return self.run_seed is None
+
+
+@dataclass
+class EvaluationGroup:
+    """The evaluations of one (environment, policy, method, setting)."""
+
+    env: str
+    policy: str
+    method: str
+    setting: str
+    records: list[EvaluationRecord] = field(default_factory=list)
+    stats: dict[str, tuple[float, float, int]] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        """``method (setting)`` for a model, the yardstick's name otherwise."""
+        return self.method if self.setting == "-" else f"{self.method} ({self.setting})"
+
+
+def _number(value: Any) -> float:
+    """A JSON value as a float: ``None`` is NaN, a boolean 0 or 1."""
+    return math.nan if value is None else float(value)
+
+
+def _load(path: Path) -> EvaluationRecord:
+    try:
+        data = json.loads(path.read_text())
+        settings = data["settings"]
+        record = EvaluationRecord(
+            path=path.parent,
+            env=str(settings["env"]),
+            policy=str(settings["policy"]),
+            method=str(data.get("method", settings["policy"])),
+            setting=str(data.get("setting", "-")),
+            run_seed=None if data.get("run_seed") is None else int(data["run_seed"]),
+            summary=dict(data["summary"]),
+            episodes=list(data["episodes"]),
+        )
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        raise RunDirectoryError(f"{path}: not a readable evaluation ({err}).") from None
+    results = path.parent / "results.json"
+    if results.is_file():
+        try:
+            verdict = json.loads(results.read_text()).get("divergence") or {}
+        except json.JSONDecodeError:
+            verdict = {}
+        record.diverged = bool(verdict.get("diverged"))
+    return record
+
+
+def find_evaluations(directory: Path, *, skip: Path | None = None) -> list[EvaluationRecord]:
+    """Every ``evaluation.json`` at or below ``directory`` (``skip``: a folder to ignore)."""
+    paths = sorted(Path(directory).rglob(EVALUATION_FILE))
+    if skip is not None:
+        paths = [p for p in paths if Path(skip).resolve() not in p.resolve().parents]
+    return [_load(p) for p in paths]
+
+
+def _order(group: EvaluationGroup) -> tuple:
+    method_order = {"Mean": 0, "Worst": 1, "IDMO": 2, "SPMO": 3, "IDMO+MO": 4, "SPMO+MO": 5}
+    yardstick = group.records[0].is_yardstick
+    return (group.env, yardstick, group.policy, method_order.get(group.method, 9), group.method)
+
+
+def _record_value(record: EvaluationRecord, key: str) -> float:
+    if key == "planning_cpu_ms_per_step":
+        value = record.summary.get("planning_cpu_seconds_per_step")
+        return math.nan if value is None else 1e3 * float(value)
+    return _number(record.summary.get(key))
+
+
+def group_evaluations(records: Sequence[EvaluationRecord]) -> list[EvaluationGroup]:
+    """Groups and summarises: over runs for models, over episodes for a yardstick."""
+    groups: dict[tuple[str, str, str, str], EvaluationGroup] = {}
+    for record in records:
+        key = (record.env, record.policy, record.method, record.setting)
+        groups.setdefault(key, EvaluationGroup(*key)).records.append(record)
+    for group in groups.values():
+        for _, summary_key, episode_key in CLOSED_LOOP_METRICS.get(group.env, ()):
+            if group.records[0].is_yardstick and episode_key:
+                values = [_number(e.get(episode_key)) for r in group.records for e in r.episodes]
+            else:
+                values = [_record_value(r, summary_key) for r in group.records]
+            group.stats[summary_key] = mean_ci95(values)
+    return sorted(groups.values(), key=_order)
+
+
+def _table(groups: Sequence[EvaluationGroup], env: str) -> list[str]:
+    metrics = CLOSED_LOOP_METRICS[env]
+    header = ["policy", "method", "n", *[title for title, _, _ in metrics]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for group in groups:
+        yardstick = group.records[0].is_yardstick
+        episodes = sum(len(r.episodes) for r in group.records)
+        runs = len(group.records)
+        n = f"{episodes} episodes" if yardstick else f"{runs} seeds x {episodes / runs:g} episodes"
+        cells = [group.policy, "-" if yardstick else group.label, n]
+        cells += [format_stat(*group.stats[key]) for _, key, _ in metrics]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def closed_loop_figure(groups: Sequence[EvaluationGroup], env: str, out_dir: Path) -> Path | None:
+    """Bars of the success (capture) rate, crash rate (capture step) and return per group."""
+    keys = [k for k in _FIGURE_METRICS[env] if any(g.stats[k][2] for g in groups)]
+    if not keys:
+        return None
+    titles = {key: title for title, key, _ in CLOSED_LOOP_METRICS[env]}
+    fig = Figure(figsize=(3.8 * len(keys) + 2.0, max(3.0, 0.36 * len(groups) + 1.8)))
+    axes = fig.subplots(1, len(keys), sharey=True, squeeze=False)[0]
+    ys = list(range(len(groups)))
+    colors = ["0.6" if g.records[0].is_yardstick else f"C{i % 10}" for i, g in enumerate(groups)]
+    for ax, key in zip(axes, keys):
+        means = [g.stats[key][0] for g in groups]
+        errs = [0.0 if math.isnan(g.stats[key][1]) else g.stats[key][1] for g in groups]
+        ax.barh(ys, means, xerr=errs, capsize=3, color=colors, height=0.7)
+        ax.axvline(0.0, color="black", linewidth=0.6)
+        unit = (
+            "fraction of episodes"
+            if key.endswith("_rate")
+            else ("steps" if "step" in key else "summed reward")
+        )
+        ax.set_title(titles[key])
+        ax.set_xlabel(unit)
+        if key.endswith("_rate"):
+            ax.set_xlim(0.0, 1.0)
+        ax.grid(alpha=0.3, axis="x")
+    axes[0].set_yticks(ys)
+    axes[0].set_yticklabels(
+        [
+            f"{g.policy} (no model)" if g.records[0].is_yardstick else f"{g.policy}: {g.label}"
+            for g in groups
+        ]
+    )
+    axes[0].invert_yaxis()
+    fig.suptitle(
+        f"{env}: closed-loop episodes (bars: mean; whiskers: 95% CI over training seeds, "
+        "over episodes for the grey yardsticks)"
+    )
+    fig.tight_layout()
+    return _save(fig, out_dir / f"{FIGURE_PREFIX}_{_slug(env)}.png")
+
+
+def _json_number(x: float) -> float | None:
+    return None if math.isnan(x) else x
+
+
+def closed_loop_section(directory: Path, out_dir: Path) -> list[str]:
+    """The report's closed-loop section (Markdown lines), its figures and ``closed_loop.json``.
+
+    Returns no lines when no ``evaluation.json`` is found below ``directory``.
+    """
+    for stale in Path(out_dir).glob(f"{FIGURE_PREFIX}_*.png"):
+        stale.unlink()
+    records = find_evaluations(directory, skip=out_dir)
+    if not records:
+        return []
+    groups = group_evaluations(records)
+    lines = [
+        "## Closed loop (torchrl-bv evaluate, evaluation.json)",
+        "",
+        "Model-predictive control in the real environment with each trained model. Model rows: "
+        "mean over the runs (training seeds) of each run's episode mean ± the half-width of its "
+        "95% CI; yardstick rows (no model): mean over the episodes ± 95% CI. Rates are "
+        "fractions of episodes; plan CPU ms/step is the process CPU time of planning per real "
+        "step; open-loop NLL H=10 is the model's raw NLL 10 steps ahead along the executed "
+        "trajectories (nats).",
+        "",
+    ]
+    for env in sorted({g.env for g in groups}):
+        env_groups = [g for g in groups if g.env == env]
+        if env not in CLOSED_LOOP_METRICS:
+            continue
+        lines += [f"### {env}", "", *_table(env_groups, env), ""]
+        figure = closed_loop_figure(env_groups, env, Path(out_dir))
+        if figure is not None:
+            lines += [f"![{figure.stem}]({figure.name})", ""]
+    diverged = [r for r in records if r.diverged]
+    if diverged:
+        lines += [
+            "Included although their training was flagged as diverged (results.json; "
+            "evaluated with include_diverged=true): "
+            + ", ".join(f"{r.method} seed {r.run_seed}" for r in diverged)
+            + ".",
+            "",
+        ]
+    summary = [
+        {
+            "env": g.env,
+            "policy": g.policy,
+            "method": g.method,
+            "setting": g.setting,
+            "evaluations": [str(r.path) for r in g.records],
+            "stats": {
+                k: {"mean": _json_number(m), "ci95": _json_number(h), "n": n}
+                for k, (m, h, n) in g.stats.items()
+            },
+        }
+        for g in groups
+    ]
+    atomic_write_text(Path(out_dir) / "closed_loop.json", json.dumps(summary, indent=2) + "\n")
+    return lines
