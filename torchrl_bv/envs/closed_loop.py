@@ -13,7 +13,6 @@ predators that produced the data (:class:`~torchrl_bv.data.operators.PredatorPre
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -187,14 +186,3 @@ def predator_prey_metrics(episode: TensorDictBase) -> dict[str, Any]:
         "capture_step": int(hits[0]) + 1 if hits.numel() else None,
         "captures": int(contacts.sum()),
     }
-
-
-def mean_or_none(values: list[float | None]) -> float | None:
-    """The mean of the finite values (``None`` when there is none).
-
-    Examples:
-        >>> mean_or_none([1.0, None, 3.0]), mean_or_none([None])
-        (2.0, None)
-    """
-    finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
-    return sum(finite) / len(finite) if finite else None

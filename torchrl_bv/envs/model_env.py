@@ -34,7 +34,6 @@ class _ImaginedStep(TensorDictModuleBase):
 
     def __init__(self, env: ModelEnv) -> None:
         super().__init__()
-        self.group = env._group
         self._env = [env]  # not a submodule: the env owns the world model
         keys = env.tensor_keys
         self.in_keys = [env.observation_key, keys.action]
@@ -325,7 +324,7 @@ class ModelEnv(ModelBasedEnvBase):
             obs = tensordict.get(obs_key)
             batch = tensordict.batch_size
         elif self.start_states is not None:
-            batch = self._reset_batch(tensordict)
+            batch = self.batch_size if tensordict is None else tensordict.batch_size
             index = torch.randint(len(self.start_states), batch, device=self.start_states.device)
             obs = self.start_states.get(obs_key)[index]
         elif tensordict is not None and "_reset" in tensordict:
@@ -347,9 +346,6 @@ class ModelEnv(ModelBasedEnvBase):
             batch_size=batch,
             device=self.device,
         )
-
-    def _reset_batch(self, tensordict: TensorDictBase | None) -> torch.Size:
-        return self.batch_size if tensordict is None else tensordict.batch_size
 
     def _set_seed(self, seed: int | None) -> None:
         """Imagined steps draw from torch's global generator: seed it with ``torch.manual_seed``."""

@@ -57,6 +57,7 @@ YARDSTICKS = ("heuristic", "random")
 YARDSTICKS_DIR = "yardsticks"
 _MAX_STEPS = {"lunar_lander": 1000, "predator_prey": 25}  # the environments' own limits
 _NOT_AVERAGED = ("episode", "seed")
+_BAR_KEYS = ("success_rate", "capture_rate", "return_mean")  # shown by the progress bar
 
 
 # ------------------------------------------------------------------ configuration
@@ -336,9 +337,8 @@ def summarise_episodes(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """Means over the episodes: ``<flag>_rate`` for booleans, ``<number>_mean`` otherwise.
 
     ``planning_seconds_per_step`` and ``planning_cpu_seconds_per_step`` are pooled (total
-    planning time / total steps);
-    ``None`` entries (e.g. no capture, an open-loop horizon longer than the episode) are
-    left out of their mean.
+    planning time / total steps); ``None`` entries (e.g. no capture, an open-loop horizon
+    longer than the episode) are left out of their mean.
 
     Examples:
         >>> summarise_episodes([
@@ -366,10 +366,10 @@ def summarise_episodes(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
-def _read_record(path: Path, settings: dict[str, Any], overwrite: bool) -> dict[str, Any] | None:
-    """The episodes already in ``path`` (``None``: start afresh), refused if set up otherwise."""
+def _saved_episodes(path: Path, settings: dict[str, Any], overwrite: bool) -> list[dict]:
+    """The episodes already in ``path`` (none: start afresh), refused if set up otherwise."""
     if not path.is_file() or overwrite:
-        return None
+        return []
     try:
         record = json.loads(path.read_text())
         saved, episodes = record["settings"], list(record["episodes"])
@@ -385,7 +385,7 @@ def _read_record(path: Path, settings: dict[str, Any], overwrite: bool) -> dict[
                 f"{settings.get(key)!r}; use the same settings to continue it, or "
                 "overwrite=true to replace it."
             )
-    return {"episodes": episodes}
+    return episodes
 
 
 def _evaluate_target(target: _Target, cfg: DictConfig) -> Path:
@@ -402,8 +402,7 @@ def _evaluate_target(target: _Target, cfg: DictConfig) -> Path:
     episodes_wanted = int(cfg.episodes)
     horizons = [int(h) for h in cfg.horizons]
     with RunDirectory(target.directory).lock():
-        saved = _read_record(path, settings, bool(cfg.overwrite))
-        episodes = [] if saved is None else saved["episodes"]
+        episodes = _saved_episodes(path, settings, bool(cfg.overwrite))
         if len(episodes) >= episodes_wanted:
             log.info("%s: %d episodes already evaluated", path, len(episodes))
             return path
@@ -454,9 +453,6 @@ def _evaluate_target(target: _Target, cfg: DictConfig) -> Path:
             bar.close()
             env.close()
     return path
-
-
-_BAR_KEYS = ("success_rate", "capture_rate", "return_mean")
 
 
 def evaluate_task(cfg: DictConfig) -> list[Path]:

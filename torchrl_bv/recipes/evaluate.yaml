@@ -21,6 +21,14 @@ progress: true            # a tqdm bar over the episodes
 threads: 1                # torch intra-op threads; 0 keeps torch's default
 
 hydra:
+  help:                   # `torchrl-bv evaluate --help`
+    app_name: torchrl-bv evaluate  # program name in the help text
+    header: |             # first lines of the help
+      torchrl-bv evaluate: closed-loop MPC episodes with every trained model of a run or sweep (docs/usage.md, section 5).
+      Example: torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 yardsticks=[heuristic,random]
+    footer: |-            # last lines of the help
+      Keys of interest: planner=cem|mppi, planner.horizon, planner.population, planner.iterations, planner.elites,
+      episodes, seed, max_steps, sample, yardsticks, include_diverged, overwrite. Run it again to continue.
   job:
     name: evaluate        # Hydra job name
     chdir: false          # keep the working directory (relative paths stay valid)
