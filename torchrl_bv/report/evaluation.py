@@ -7,8 +7,9 @@ a cell is the mean over the group's runs (training seeds) of each run's episode 
 the half-width of its 95% confidence interval. A yardstick has no training seed: its
 cell is the mean over its episodes with their 95% CI. Written into the report:
 
-- ``closed_loop_<env>.png``: one panel per metric (success / capture rate, crash rate,
-  return), one bar per group with the CI as whiskers;
+- ``closed_loop_<env>.png``: one panel per metric (LunarLander: success, crash and
+  out-of-bounds rates, return; predator-prey: capture rate, first capture step, return),
+  one bar per group with the CI as whiskers;
 - a section of ``report.md`` with the same numbers, the planning cost per real step and the
   model's open-loop NLL along the executed trajectories;
 - ``closed_loop.json``: the numbers at full precision.
@@ -67,7 +68,7 @@ CLOSED_LOOP_METRICS: dict[str, tuple[tuple[str, str, str], ...]] = {
     ),
 }
 _FIGURE_METRICS = {
-    "lunar_lander": ("success_rate", "crashed_rate", "return_mean"),
+    "lunar_lander": ("success_rate", "crashed_rate", "out_of_bounds_rate", "return_mean"),
     "predator_prey": ("capture_rate", "capture_step_mean", "return_mean"),
 }
 
@@ -193,7 +194,7 @@ def _table(groups: Sequence[EvaluationGroup], env: str) -> list[str]:
 
 
 def closed_loop_figure(groups: Sequence[EvaluationGroup], env: str, out_dir: Path) -> Path | None:
-    """Bars of the success (capture) rate, crash rate (capture step) and return per group."""
+    """Bars of the main closed-loop metrics of ``env`` (module docstring), one per group."""
     keys = [k for k in _FIGURE_METRICS[env] if any(g.stats[k][2] for g in groups)]
     if not keys:
         return None
