@@ -19,8 +19,9 @@ transitions):
   ground, which the state does not show. Here the body is taken to touch the ground when
   its lowest corner (the hull polygon rotated by the angle) is less than
   ``contact_margin`` above the landing pad's height. Over the pad (where the ground is flat
-  at that height) every recorded crash is found, one or two steps before gymnasium ends
-  the episode (Box2D begins a contact at the start of the step after the overlap). The
+  at that height) every recorded crash is found on gymnasium's terminal step, and often
+  one or two steps before it (Box2D begins a contact at the start of the step after the
+  overlap, and the state shows the overlap). The
   terrain beside the pad is random, so there a descent below the pad's height counts as
   a crash even over lower ground, and a crash into higher ground is missed (most crashes
   of a random pilot, which touch down away from the pad);
