@@ -49,6 +49,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.report import find_runs
 from torchrl_bv.report.grid import objective_key, score
 from torchrl_bv.report.runs import RunRecord
@@ -59,9 +60,12 @@ TOLERANCES = (("", 1.0), ("strict_", 0.0))
 
 
 def _runs(directory: Path) -> list[RunRecord]:
-    if not directory.is_dir():
+    try:
+        runs = find_runs(directory)
+    except RunDirectoryError:  # absent, or nothing in it yet
         return []
-    return [r for r in find_runs(directory) if r.results is not None and r.divergence is None]
+    # Runs flagged as diverged are kept: a user's search sees their (poor) objective too.
+    return [r for r in runs if r.results is not None]
 
 
 def _trailing_reach(series: dict[int, float], target: float, last: int) -> int | None:
@@ -221,9 +225,9 @@ def main() -> None:
         best, grid_cost, grid_test = {}, {}, {}
         for seed, by_alpha in sorted(per_seed.items()):
             values = {a: score(r, key, "val", ns.last) for a, r in by_alpha.items()}
-            values = {a: v for a, v in values.items() if math.isfinite(v)}
             if len(values) < len(grid_alphas):
-                continue  # an incomplete or diverged grid of this seed
+                continue  # this seed's grid is not finished
+            values = {a: v for a, v in values.items() if math.isfinite(v)}
             alpha = min(values, key=values.get)
             best[seed] = (alpha, values[alpha])
             grid_test[seed] = score(by_alpha[alpha], key, "test", ns.last)
