@@ -276,7 +276,7 @@ def main() -> None:
                     continue
                 print(_row(name, family, rows))
                 entry["methods"][f"{name}: {family}"] = rows
-        if key == ("w", 0.5, "utopia"):
+        if key == ("w", 0.5, "utopia", None):
             optuna_dir = ns.optuna or ns.study / f"{p}_optuna"
             rows = optuna_costs(optuna_dir, best, sd, grid_cost)
             if rows:

@@ -224,10 +224,10 @@ def test_report_groups_fixed_alpha_runs_by_alpha_and_scores_them_at_any_w(
     assert all(len(c.runs) == 2 for c in conditions)
     run = next(r for r in find_runs(root) if r.alpha == 0.5 and r.seed == 1)
     # w = 0.25 from the tracked w = 0 and w = 1: 0.75 * 2.5 + 0.25 * 5.0
-    assert score(run, ("w", 0.25, "utopia"), "val") == pytest.approx(0.75 * 2.5 + 0.25 * 5.0)
-    assert score(run, ("w", 0.25, "utopia"), "test") == pytest.approx(0.75 * 2.5 + 0.25 * 5.0)
-    assert math.isnan(score(run, ("w", 0.25, "none"), "val"))  # another shift: not scorable
-    assert math.isnan(score(run, ("H", 10.0, "utopia"), "val"))
+    assert score(run, ("w", 0.25, "utopia", None), "val") == pytest.approx(0.75 * 2.5 + 0.25 * 5.0)
+    assert score(run, ("w", 0.25, "utopia", None), "test") == pytest.approx(0.75 * 2.5 + 0.25 * 5.0)
+    assert math.isnan(score(run, ("w", 0.25, "none", None), "val"))  # another shift: not scorable
+    assert math.isnan(score(run, ("H", 10.0, "utopia", 256), "val"))
     (panel,) = grid_panels(conditions, last_epochs=2)
     assert panel.setting == "w=0.25" and [c.method for c, *_ in panel.meta] == [
         "SPMO+MO",

@@ -33,24 +33,35 @@ from torchrl_bv.report.summary import Condition, format_stat
 
 __all__ = ["GridPanel", "grid_figure", "grid_panels", "grid_table", "objective_key", "score"]
 
-Key = tuple[str, float, str]
+Key = tuple[str, float, str, int | None]
 
 
 def objective_key(node: dict[str, Any]) -> Key | None:
-    """``("w", w, shift)`` or ``("H", horizon, shift)`` of a meta-objective node, else None.
+    """What a meta-objective node computes, the key runs are compared under (or None).
+
+    ``("w", w, shift, None)`` or ``("H", horizon, shift, num_sequences)``: an
+    open-loop NLL over 256 sampled windows is another estimate than over all of them (its
+    utopia point, the minimum, differs), so ``num_sequences`` is part of the key.
 
     Examples:
         >>> objective_key({"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 0.25})
-        ('w', 0.25, 'utopia')
-        >>> objective_key({"_target_": "torchrl_bv.meta.OpenLoopNLL", "horizon": 10})
-        ('H', 10.0, 'utopia')
+        ('w', 0.25, 'utopia', None)
+        >>> objective_key({"_target_": "torchrl_bv.meta.OpenLoopNLL", "horizon": 10,
+        ...                "num_sequences": 256})
+        ('H', 10.0, 'utopia', 256)
     """
     target = str(node.get("_target_", ""))
     shift = str(node.get("shift", "utopia"))
     if target.endswith("WeightedMeanWorst"):
-        return ("w", float(node.get("w", 0.5)), shift)
+        return ("w", float(node.get("w", 0.5)), shift, None)
     if target.endswith("OpenLoopNLL"):
-        return ("H", float(node.get("horizon", 10)), shift)
+        windows = node.get("num_sequences")
+        return (
+            "H",
+            float(node.get("horizon", 10)),
+            shift,
+            None if windows is None else int(windows),
+        )
     return None
 
 

@@ -16,9 +16,11 @@ val_objectives:           # scored on the validation split every epoch, logged a
   h1:                     # open-loop meta-objective at H = 1
     _target_: torchrl_bv.meta.OpenLoopNLL
     horizon: 1            # steps ahead
+    num_sequences: 256    # windows sampled, as meta_objective=open_loop (the same estimate)
   h10:                    # open-loop meta-objective at H = 10
     _target_: torchrl_bv.meta.OpenLoopNLL
     horizon: 10           # steps ahead
+    num_sequences: 256    # windows sampled, as meta_objective=open_loop (the same estimate)
 hydra:
   sweeper:
     params:
