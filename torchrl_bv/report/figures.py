@@ -244,9 +244,9 @@ def branch_shares(conditions: Sequence[Condition], out_dir: Path, last_epochs: i
                 ax.errorbar(
                     alphas, means, yerr=half, linestyle=style, marker="o", capsize=3, label=name
                 )
-        ax.set_title(f"{env}: SPMO mini-batches on the mean branch (L_mean >= alpha L_worst)")
+        ax.set_title(f"{env}: SPMO mini-batches on the mean branch")
         ax.set_xlabel("fixed alpha (unitless)")
-        ax.set_ylabel("share of mini-batches on the mean branch (0-1)")
+        ax.set_ylabel("share with L_mean >= alpha L_worst (0-1)")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
         ax.legend(
