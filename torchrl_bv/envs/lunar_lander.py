@@ -43,6 +43,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_bv.data.keys import KEYS
+
 __all__ = [
     "LUNAR_LANDER_PAD_HALF_WIDTH",
     "LunarLanderReward",
@@ -197,8 +199,8 @@ class LunarLanderTermination(_FromState):
     def __init__(
         self,
         *,
-        observation_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
+        observation_key: NestedKey = KEYS.observation,
+        action_key: NestedKey = KEYS.action,
         rest_speed: float = 0.01,
         contact_margin: float = 0.01,
     ) -> None:
@@ -253,8 +255,8 @@ class LunarLanderReward(_FromState):
     def __init__(
         self,
         *,
-        observation_key: NestedKey = "observation",
-        action_key: NestedKey = "action",
+        observation_key: NestedKey = KEYS.observation,
+        action_key: NestedKey = KEYS.action,
         rest_speed: float = 0.01,
         contact_margin: float = 0.01,
         terminal_reward: float = TERMINAL_REWARD,
