@@ -514,21 +514,28 @@ def _collect_args(args: list[str]) -> list[str]:
     return out
 
 
-def _report(args: list[str]) -> int:
+def _one_line_parser() -> type:
+    """An ``argparse.ArgumentParser`` whose errors are one line, not the usage text."""
     import argparse
 
     class Parser(argparse.ArgumentParser):
-        def error(self, message: str) -> None:  # one line, not the usage text
+        def error(self, message: str) -> None:
             self.exit(
                 USER_ERROR_STATUS, f"{self.prog}: error: {message} (see {self.prog} --help)\n"
             )
+
+    return Parser
+
+
+def _report(args: list[str]) -> int:
+    import argparse
 
     def positive_int(text: str) -> int:
         if not text.isdigit() or int(text) < 1:
             raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
         return int(text)
 
-    parser = Parser(
+    parser = _one_line_parser()(
         prog=f"{PROG} report",
         description="PNG figures and a Markdown table (report.md) of a run or sweep directory.",
     )
@@ -549,18 +556,11 @@ def _report(args: list[str]) -> int:
 
 
 def _tune(args: list[str]) -> int:
-    import argparse
 
     from torchrl_bv.experiment.tune import TuneSettings, tune
 
-    class Parser(argparse.ArgumentParser):
-        def error(self, message: str) -> None:  # one line, not the usage text
-            self.exit(
-                USER_ERROR_STATUS, f"{self.prog}: error: {message} (see {self.prog} --help)\n"
-            )
-
     defaults = TuneSettings()
-    parser = Parser(
+    parser = _one_line_parser()(
         prog=f"{PROG} tune",
         description="Optuna's TPE sampler and median pruner over one fixed loss coefficient: "
         "every trial is a `torchrl-bv train` run (the key=value overrides) with the value "
