@@ -39,6 +39,7 @@ from torchrl_bv.experiment.build import SEED_MAX, build
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.experiment.rundir import CONFIG_FILE, RunDirectory
 from torchrl_bv.files import atomic_write_text
+from torchrl_bv.names import EVALUATION_FILE
 
 __all__ = [
     "EVALUATION_FILE",
@@ -51,7 +52,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-EVALUATION_FILE = "evaluation.json"
 EVALUATION_FORMAT = 1
 YARDSTICKS = ("heuristic", "random")
 YARDSTICKS_DIR = "yardsticks"

@@ -40,15 +40,16 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.files import atomic_write_text, exclusive_lock, remove_temp_files
+from torchrl_bv.names import (  # noqa: F401  (re-exported: the run directory's layout)
+    CHECKPOINTS_DIR,
+    CONFIG_FILE,
+    LOGS_DIR,
+    RESULTS_FILE,
+    TEST_META_OBJECTIVE,
+)
 
 __all__ = ["RunDirectory", "register_resolvers", "run_name"]
 
-CONFIG_FILE = "config.yaml"
-RESULTS_FILE = "results.json"
-# results.json "test" entry of the run's meta-objective; f"{...}_{name}" for val_objectives
-TEST_META_OBJECTIVE = "meta_objective"
-LOGS_DIR = "logs"
-CHECKPOINTS_DIR = "checkpoints"
 LOCK_FILE = ".lock"
 HYDRA_RECORD = ".hydra"
 

@@ -31,6 +31,7 @@ from typing import Any
 
 from torchrl_bv.experiment.errors import ConfigError
 from torchrl_bv.files import atomic_write_text
+from torchrl_bv.names import LOG_KEYS
 
 __all__ = ["TrialPruned", "TuneSettings", "tune"]
 
@@ -39,7 +40,7 @@ log = logging.getLogger(__name__)
 STUDY_NAME = "torchrl-bv"
 STORAGE_FILE = "optuna.db"
 SUMMARY_FILE = "tune.json"
-VAL_META = "val_meta"  # the logged statistic that scores a trial (torchrl_bv.meta.LOG_KEYS)
+VAL_META = LOG_KEYS.val_meta  # the logged statistic that scores a trial
 
 
 class TrialPruned(BaseException):  # noqa: N818 (Optuna's name for the same event)

@@ -6,7 +6,7 @@ import math
 import re
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from typing import Any
 
 import torch
@@ -16,82 +16,10 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 from torchrl_bv.meta.objectives import nll_statistics
+from torchrl_bv.names import LOG_KEYS, EpochLogKeys
 from torchrl_bv.objectives import functional as F
 
 __all__ = ["LOG_KEYS", "EpochLogKeys"]
-
-
-@dataclass(frozen=True)
-class EpochLogKeys:
-    """Names of the per-epoch statistics (logger scalars, step = epoch).
-
-    Hyperparameters are logged as ``f"{name}_mean"`` / ``f"{name}_sample"`` /
-    ``f"{name}_concentration"`` for every name of the meta-policy (``alpha_mean``,
-    ``alpha_sample``, ``alpha_concentration`` for the default policy).
-
-    Attributes:
-        epoch: index of the finished epoch (0-based).
-        meta_base: meta-objective of the base twin (trained with the policy mean), in the
-            epoch's last round (averaged over agents with ``per_agent``).
-        meta_sample: the same for the first sample twin (trained with a drawn value).
-        meta_delta: ``meta_sample - meta_base`` (the REINFORCE advantage; NaN if skipped).
-        winner_sample: share of the epoch's decisions (rounds, and agents with
-            ``per_agent``) won by a sample twin (``1.0``: its parameters were kept).
-        policy_updated: share of the epoch's meta rounds in which the policy took a step.
-        nonfinite_base: ``1.0`` when the base twin's loss or meta-objective was NaN/inf.
-        nonfinite_sample: same for a sample twin.
-        meta_rounds: meta rounds in the epoch (1 unless ``meta_every`` is set).
-        train_nll_mean: mean over the epoch's batches of the kept model's batch-mean NLL.
-        train_nll_worst: mean over the epoch's batches of the kept model's batch-worst NLL.
-        val_meta: meta-objective of the kept model on the validation data.
-        val_nll_mean: mean raw NLL of the kept model over the validation data.
-        val_nll_worst: worst raw NLL of the kept model over the validation data.
-        train_mean_branch: share of the epoch's mini-batches (and model columns) on the
-            mean branch of a loss with a switch, SPMO's ``L_mean >= alpha L_worst``
-            (fixed-alpha trainer only; absent for losses without one).
-    """
-
-    epoch: str = "epoch"
-    meta_base: str = "meta_base"
-    meta_sample: str = "meta_sample"
-    meta_delta: str = "meta_delta"
-    winner_sample: str = "winner_sample"
-    policy_updated: str = "policy_updated"
-    nonfinite_base: str = "nonfinite_base"
-    nonfinite_sample: str = "nonfinite_sample"
-    meta_rounds: str = "meta_rounds"
-    train_nll_mean: str = "train_nll_mean"
-    train_nll_worst: str = "train_nll_worst"
-    val_meta: str = "val_meta"
-    val_nll_mean: str = "val_nll_mean"
-    val_nll_worst: str = "val_nll_worst"
-    train_mean_branch: str = "train_mean_branch"
-
-    @staticmethod
-    def tracked(name: str) -> str:
-        """Log name of a tracked validation objective (``val_objectives``), ``"val_<name>"``."""
-        return f"val_{name}"
-
-    @staticmethod
-    def mean(name: str) -> str:
-        """Log name of a hyperparameter's policy mean, e.g. ``"alpha_mean"``."""
-        return f"{name}_mean"
-
-    @staticmethod
-    def sample(name: str) -> str:
-        """Log name of a hyperparameter's sampled value, e.g. ``"alpha_sample"``."""
-        return f"{name}_sample"
-
-    @staticmethod
-    def concentration(name: str) -> str:
-        """Log name of the policy's total concentration ``a + b`` for a hyperparameter.
-
-        How narrowly the policy explores: the spread of its draws shrinks as it grows.
-        """
-        return f"{name}_concentration"
-
-
-LOG_KEYS = EpochLogKeys()
 
 
 _TRACKED_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")

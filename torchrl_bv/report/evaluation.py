@@ -28,6 +28,7 @@ from matplotlib.figure import Figure
 
 from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.files import atomic_write_text
+from torchrl_bv.names import EVALUATION_FILE
 from torchrl_bv.report.figures import _save, _slug
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import format_stat
@@ -40,7 +41,6 @@ __all__ = [
     "group_evaluations",
 ]
 
-EVALUATION_FILE = "evaluation.json"
 FIGURE_PREFIX = "closed_loop"
 
 # (column title, summary key of evaluation.json, per-episode key), per environment.

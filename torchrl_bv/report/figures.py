@@ -16,6 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from torchrl_bv.files import atomic_write
+from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import Condition
 
@@ -23,7 +24,7 @@ __all__ = ["alpha_curves", "alpha_vs_w", "box_plots", "branch_shares", "metric_b
 
 _NLL_UNIT = "NLL (nats)"
 _BOX_METRICS = (
-    ("val_meta", "validation meta-objective", _NLL_UNIT),
+    (LOG_KEYS.val_meta, "validation meta-objective", _NLL_UNIT),
     ("val_nll_mean", "validation mean NLL", _NLL_UNIT),
     ("val_nll_worst", "validation worst NLL", _NLL_UNIT),
 )
@@ -51,7 +52,11 @@ def alpha_vs_w(conditions: Sequence[Condition], out_dir: Path, last_epochs: int)
     )
     for cond in conditions:
         w = cond.runs[0].w
-        if w is not None and cond.runs[0].meta and not math.isnan(cond.stats["alpha_mean"][0]):
+        if (
+            w is not None
+            and cond.runs[0].meta
+            and not math.isnan(cond.stats[LOG_KEYS.mean("alpha")][0])
+        ):
             by_env[cond.env][cond.method].append((w, cond))
     for env, methods in by_env.items():
         if all(len({w for w, _ in points}) < 2 for points in methods.values()):
@@ -61,13 +66,15 @@ def alpha_vs_w(conditions: Sequence[Condition], out_dir: Path, last_epochs: int)
         for method, points in sorted(methods.items()):
             points.sort(key=lambda p: p[0])
             ws = [w for w, _ in points]
-            means = [c.stats["alpha_mean"][0] for _, c in points]
-            cis = [c.stats["alpha_mean"][1] for _, c in points]
+            means = [c.stats[LOG_KEYS.mean("alpha")][0] for _, c in points]
+            cis = [c.stats[LOG_KEYS.mean("alpha")][1] for _, c in points]
             line = ax.plot(ws, means, marker="o", label=method)[0]
             lo = [m - (0.0 if math.isnan(h) else h) for m, h in zip(means, cis)]
             hi = [m + (0.0 if math.isnan(h) else h) for m, h in zip(means, cis)]
             ax.fill_between(ws, lo, hi, color=line.get_color(), alpha=0.2)
-        seeds = sorted({c.stats["alpha_mean"][2] for pts in methods.values() for _, c in pts})
+        seeds = sorted(
+            {c.stats[LOG_KEYS.mean("alpha")][2] for pts in methods.values() for _, c in pts}
+        )
         n = f"{seeds[0]}" if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]}"
         ax.set_title(f"{env}: learned alpha-bar vs meta-objective weight w ({n} seeds)")
         ax.set_xlabel("w, weight of the worst validation NLL (unitless)")
@@ -123,16 +130,20 @@ def alpha_curves(conditions: Sequence[Condition], out_dir: Path) -> list[Path]:
     paths = []
     by_env: dict[str, dict[str, list[Condition]]] = defaultdict(lambda: defaultdict(list))
     for cond in conditions:
-        if cond.runs[0].meta and any(r.scalars.get("alpha_mean") for r in cond.runs):
+        if cond.runs[0].meta and any(r.scalars.get(LOG_KEYS.mean("alpha")) for r in cond.runs):
             by_env[cond.env][cond.method].append(cond)
     for env, methods in by_env.items():
         fig = Figure(figsize=(6.0 * len(methods), 4.4))
         for k, (method, conds) in enumerate(sorted(methods.items())):
             ax = fig.add_subplot(1, len(methods), k + 1)
             for cond in conds:
-                epochs = sorted({e for r in cond.runs for e in r.scalars.get("alpha_mean", {})})
+                epochs = sorted(
+                    {e for r in cond.runs for e in r.scalars.get(LOG_KEYS.mean("alpha"), {})}
+                )
                 stats = [
-                    mean_ci95([r.scalars["alpha_mean"].get(e, math.nan) for r in cond.runs])
+                    mean_ci95(
+                        [r.scalars[LOG_KEYS.mean("alpha")].get(e, math.nan) for r in cond.runs]
+                    )
                     for e in epochs
                 ]
                 means = [s[0] for s in stats]

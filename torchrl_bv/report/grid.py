@@ -25,7 +25,7 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from torchrl_bv.experiment.rundir import TEST_META_OBJECTIVE
+from torchrl_bv.names import LOG_KEYS, TEST_META_OBJECTIVE
 from torchrl_bv.report.figures import _save, _slug
 from torchrl_bv.report.runs import RunRecord
 from torchrl_bv.report.stats import mean_ci95
@@ -70,11 +70,11 @@ def _sources(run: RunRecord) -> list[tuple[Key, str, str]]:
     out = []
     own = objective_key(run.meta_objective)
     if own is not None:
-        out.append((own, "val_meta", TEST_META_OBJECTIVE))
+        out.append((own, LOG_KEYS.val_meta, TEST_META_OBJECTIVE))
     for name, node in run.val_objectives.items():
         key = objective_key(node)
         if key is not None:
-            out.append((key, f"val_{name}", f"{TEST_META_OBJECTIVE}_{name}"))
+            out.append((key, LOG_KEYS.tracked(name), f"{TEST_META_OBJECTIVE}_{name}"))
     return out
 
 
@@ -128,7 +128,7 @@ class GridPanel:
 
 
 def _alpha_bar(run: RunRecord, last_epochs: int) -> float:
-    values = run.last("alpha_mean", last_epochs)
+    values = run.last(LOG_KEYS.mean("alpha"), last_epochs)
     return sum(values) / len(values) if values else math.nan
 
 

@@ -7,6 +7,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.report.runs import RunRecord
 from torchrl_bv.report.stats import mean_ci95
 
@@ -21,8 +22,8 @@ __all__ = [
 
 # (column title, logged scalar name): averaged over the final epochs of each run.
 VALIDATION_METRICS: tuple[tuple[str, str], ...] = (
-    ("alpha-bar", "alpha_mean"),
-    ("val meta-objective", "val_meta"),
+    ("alpha-bar", LOG_KEYS.mean("alpha")),
+    ("val meta-objective", LOG_KEYS.val_meta),
     ("val mean NLL", "val_nll_mean"),
     ("val worst NLL", "val_nll_worst"),
     ("train mean-branch share", "train_mean_branch"),
