@@ -105,13 +105,24 @@ def test_evaluate_writes_finite_numbers_and_resumes_per_episode(cli, tmp_path, t
 def test_evaluate_predator_prey_reports_captures(cli, tmp_path, trained):
     run = tmp_path / "pp"
     shutil.copytree(trained["predator_prey"], run)
-    status, _, err = cli("evaluate", run, "episodes=1", *TINY, "planner.name=mppi")
+    status, _, err = cli(
+        "evaluate", run, "episodes=1", *TINY, "planner.name=mppi", "yardsticks=[heuristic,random]"
+    )
     assert status == 0, err
     record = json.loads((run / "evaluation.json").read_text())
     _finite_numbers(record)
     episode = record["episodes"][0]
     assert episode["steps"] == 12 and isinstance(episode["capture"], bool)
     assert episode["model_calls_per_step"] == 2 and "capture_rate" in record["summary"]
+    # 12 of simple_tag's 25 steps: the episode ran to max_steps without terminating
+    assert episode["timeout"] is True and record["summary"]["timeout_rate"] == 1.0
+    # issue #18: both yardsticks run on predator-prey (random ended in a traceback)
+    for name in ("heuristic", "random"):
+        path = run / "yardsticks" / "predator_prey" / name / "evaluation.json"
+        yardstick = json.loads(path.read_text())
+        assert yardstick["method"] == name and yardstick["settings"]["max_steps"] == 12
+        assert [e["seed"] for e in yardstick["episodes"]] == [1000]
+        assert "capture_rate" in yardstick["summary"]
 
 
 def test_evaluate_is_refused_in_one_line_without_a_model(cli, tmp_path, fake_run_factory):

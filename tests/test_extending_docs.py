@@ -1,4 +1,5 @@
-"""The example loss of docs/extending.md works as written, twins included."""
+"""docs/extending.md's examples: the loss works as written (twins included), and the
+environment entry it tells to copy is the registry's."""
 
 import re
 from pathlib import Path
@@ -13,10 +14,11 @@ from torchrl_bv.objectives import WorstNLLLoss
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 
 
-def _example_namespace():
-    (block,) = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
+def _example_namespace(section="## A new loss"):
+    text = DOC.read_text().split(section, 1)[1].split("\n## ", 1)[0]
+    (block,) = re.findall(r"```python\n(.*?)```", text, re.S)
     namespace: dict = {}
-    exec(compile(block, "docs/extending.md[python]", "exec"), namespace)
+    exec(compile(block, f"docs/extending.md[{section}]", "exec"), namespace)
     return namespace
 
 
@@ -47,3 +49,10 @@ def test_the_example_loss_is_a_top_k_mean_and_meta_optimisable():
     )
     stats = twins.train_epoch(_data(64), _data(32, 2))
     assert 1.0 < stats["k_sample"] < 8.0
+
+
+def test_the_environment_entry_to_copy_is_the_registrys():
+    from torchrl_bv.environments import ENVIRONMENTS
+
+    entry = _example_namespace("## A new environment")["LUNAR_LANDER"]
+    assert entry == ENVIRONMENTS["lunar_lander"]

@@ -280,7 +280,7 @@ def _collect_task(cfg: Any) -> Any:
 
 
 def _evaluate_task(cfg: Any) -> Any:
-    from torchrl_bv.experiment.closed_loop import evaluate_task
+    from torchrl_bv.experiment.evaluate import evaluate_task
 
     return _guard(evaluate_task, cfg)
 

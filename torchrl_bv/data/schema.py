@@ -2,7 +2,9 @@
 
 A :class:`EnvSchema` knows an environment's short name (used by recipes and the command
 line), its registered id, its default constructor arguments and, for given arguments, the
-trailing shape and dtype of every stored tensor (``docs/architecture.md`` section 1).
+trailing shape and dtype of every stored tensor (``docs/architecture.md`` section 1). Each
+environment of the registry (:mod:`torchrl_bv.environments`) names its schema;
+:data:`ENV_SCHEMAS` is the registry's view of them, by name.
 
 Examples:
     >>> from torchrl_bv.data.schema import get_schema
@@ -18,7 +20,7 @@ Examples:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,7 +38,14 @@ from torchrl_bv.data.mpe import (
     simple_tag_obs_dims,
 )
 
-__all__ = ["ENV_SCHEMAS", "EnvSchema", "FieldSpec", "get_schema"]
+__all__ = [
+    "ENV_SCHEMAS",
+    "LUNAR_LANDER_SCHEMA",
+    "PREDATOR_PREY_SCHEMA",
+    "EnvSchema",
+    "FieldSpec",
+    "get_schema",
+]
 
 FieldSpec = tuple[tuple[int, ...], torch.dtype]
 
@@ -124,25 +133,54 @@ class EnvSchema:
         return name in (self.name, self.env_id, *self.aliases)
 
 
-ENV_SCHEMAS: dict[str, EnvSchema] = {
-    "lunar_lander": EnvSchema(
-        name="lunar_lander",
-        env_id="LunarLander-v3",
-        library="gymnasium",
-        default_kwargs={"continuous": True},
-        make_fields=_lunar_lander_fields,
-    ),
-    "predator_prey": EnvSchema(
-        name="predator_prey",
-        env_id=installed_simple_tag_id(),
-        library="mpe2",
-        default_kwargs={**WORLD_DEFAULTS, **OBSERVATION_DEFAULTS},
-        make_fields=_predator_prey_fields,
-        groups=PREDATOR_PREY.groups,
-        aliases=SIMPLE_TAG_IDS,
-        canonical=canonical_kwargs,
-    ),
-}
+LUNAR_LANDER_SCHEMA = EnvSchema(
+    name="lunar_lander",
+    env_id="LunarLander-v3",
+    library="gymnasium",
+    default_kwargs={"continuous": True},
+    make_fields=_lunar_lander_fields,
+)
+PREDATOR_PREY_SCHEMA = EnvSchema(
+    name="predator_prey",
+    env_id=installed_simple_tag_id(),
+    library="mpe2",
+    default_kwargs={**WORLD_DEFAULTS, **OBSERVATION_DEFAULTS},
+    make_fields=_predator_prey_fields,
+    groups=PREDATOR_PREY.groups,
+    aliases=SIMPLE_TAG_IDS,
+    canonical=canonical_kwargs,
+)
+
+
+class _RegistrySchemas(Mapping[str, EnvSchema]):
+    """The schemas named by the environment registry, by environment name (read-only).
+
+    Not a second registry: the names, their order and each schema come from
+    :data:`torchrl_bv.environments.ENVIRONMENTS` (its ``schema`` references), looked up on
+    access, so that a schema may live in a module that imports this one.
+    """
+
+    def __getitem__(self, name: str) -> EnvSchema:
+        from torchrl_bv.environments import ENVIRONMENTS
+
+        return ENVIRONMENTS[name].get_schema()
+
+    def __iter__(self) -> Iterator[str]:
+        from torchrl_bv.environments import ENVIRONMENTS
+
+        return iter(ENVIRONMENTS)
+
+    def __len__(self) -> int:
+        from torchrl_bv.environments import ENVIRONMENTS
+
+        return len(ENVIRONMENTS)
+
+    def __repr__(self) -> str:
+        return f"ENV_SCHEMAS({', '.join(self)})"
+
+
+#: ``{name: EnvSchema}`` of every registered environment (:mod:`torchrl_bv.environments`).
+ENV_SCHEMAS: Mapping[str, EnvSchema] = _RegistrySchemas()
 
 
 def get_schema(name: str) -> EnvSchema:

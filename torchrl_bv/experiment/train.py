@@ -210,7 +210,7 @@ def _train_locked(
         run_dir.write_config(cfg)
     start = time.perf_counter()
     model, history = _fit(cfg, run_dir, splits, components, callbacks)
-    from torchrl_bv.experiment.evaluate import evaluate_test_split
+    from torchrl_bv.experiment.split_metrics import evaluate_test_split
 
     test = evaluate_test_split(
         model,

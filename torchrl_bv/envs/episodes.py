@@ -1,0 +1,272 @@
+"""Episodes in the real environments: seeded rollouts, their scores, and the yardsticks.
+
+An episode is a torchrl ``rollout`` of a policy in the real environment from
+``env.reset(seed=seed)`` (torch's global generator seeded with the same ``seed``, so that a
+planner's or a random policy's draws repeat too), returned in the dataset layout of
+``docs/architecture.md`` (``"episode"`` and ``"step"`` included), so the world models'
+open-loop error along the executed trajectory is computed like on a test split.
+
+The environment registry (:mod:`torchrl_bv.environments`) names the functions of this
+module that an environment's closed-loop evaluation uses: its real environment
+(:func:`make_lunar_lander`), its score of an episode (:func:`lunar_lander_metrics`,
+:func:`predator_prey_metrics`), the scripted partner of a planner
+(:func:`scripted_controller`) and its yardsticks, each ``(real env) -> policy``:
+:func:`heuristic_pilot` (gymnasium's ``heuristic`` LunarLander pilot, :class:`HeuristicPilot`),
+:func:`random_actions` (torchrl's :class:`~torchrl.envs.utils.RandomPolicy`), and for
+predator-prey the scripted predators that produced the data (:func:`scripted_predators`)
+and uniformly random predator moves (:func:`random_predators`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import NestedKey
+from torchrl.envs import EnvBase, GymEnv
+from torchrl.envs.utils import RandomPolicy
+
+from torchrl_bv.data.keys import KEYS, PREDATOR_PREY
+from torchrl_bv.data.operators import PredatorPreyConfig, PredatorPreyController
+from torchrl_bv.data.schema import ENV_SCHEMAS
+from torchrl_bv.envs.lunar_lander import LUNAR_LANDER_PAD_HALF_WIDTH, TERMINAL_REWARD
+from torchrl_bv.envs.pursuit import CAPTURE_RADIUS, prey_distances
+
+__all__ = [
+    "HeuristicPilot",
+    "heuristic_pilot",
+    "lunar_lander_metrics",
+    "make_lunar_lander",
+    "predator_prey_metrics",
+    "random_actions",
+    "random_predators",
+    "run_episode",
+    "scripted_controller",
+    "scripted_predators",
+    "timed_out",
+]
+
+
+def make_lunar_lander() -> GymEnv:
+    """One ``LunarLander-v3`` (continuous) as a torchrl ``GymEnv``, 1000 steps at most.
+
+    Examples:
+        >>> env = make_lunar_lander()
+        >>> env.action_spec.shape, env.batch_size
+        (torch.Size([2]), torch.Size([]))
+        >>> env.close()
+    """
+    schema = ENV_SCHEMAS["lunar_lander"]
+    return GymEnv(schema.env_id, **schema.default_kwargs)
+
+
+class HeuristicPilot(TensorDictModuleBase):
+    """gymnasium's ``heuristic`` LunarLander pilot (continuous) as a torchrl policy.
+
+    Keyword Args:
+        observation_key (NestedKey): defaults to ``"observation"``.
+        action_key (NestedKey): defaults to ``"action"``.
+
+    Examples:
+        >>> env = make_lunar_lander()
+        >>> episode = run_episode(env, HeuristicPilot(), seed=0, max_steps=1000)
+        >>> lunar_lander_metrics(episode)["success"]
+        True
+        >>> env.close()
+    """
+
+    class _Unwrapped:
+        continuous = True
+
+    class _Env:  # what heuristic(env, s) reads: env.unwrapped.continuous
+        def __init__(self) -> None:
+            self.unwrapped = HeuristicPilot._Unwrapped()
+
+    def __init__(
+        self, *, observation_key: NestedKey = KEYS.observation, action_key: NestedKey = KEYS.action
+    ) -> None:
+        from gymnasium.envs.box2d.lunar_lander import heuristic
+
+        super().__init__()
+        self._heuristic = heuristic
+        self.in_keys = [observation_key]
+        self.out_keys = [action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes the pilot's action for every observation of the batch."""
+        obs = tensordict.get(self.in_keys[0])
+        flat = obs.reshape(-1, obs.shape[-1]).double().numpy()
+        actions = np.stack([self._heuristic(self._Env(), s) for s in flat])
+        action = torch.as_tensor(actions, dtype=obs.dtype).reshape(*obs.shape[:-1], 2)
+        tensordict.set(self.out_keys[0], action)
+        return tensordict
+
+
+def heuristic_pilot(env: EnvBase | None = None) -> HeuristicPilot:
+    """The LunarLander ``heuristic`` yardstick: a :class:`HeuristicPilot` (``env`` unused)."""
+    return HeuristicPilot()
+
+
+def random_actions(env: EnvBase) -> RandomPolicy:
+    """The ``random`` yardstick of a single-agent environment: uniform draws of its action.
+
+    Examples:
+        >>> env = make_lunar_lander()
+        >>> run_episode(env, random_actions(env), seed=0, max_steps=5)["action"].shape
+        torch.Size([5, 2])
+        >>> env.close()
+    """
+    return RandomPolicy(env.action_spec)
+
+
+def scripted_controller(
+    config: PredatorPreyConfig | Mapping[str, Any] | None = None,
+) -> PredatorPreyController:
+    """The scripted predator-prey controllers of the data (both groups' actions).
+
+    ``config`` is a :class:`~torchrl_bv.data.operators.PredatorPreyConfig` or a mapping of
+    its fields (a run's ``dataset.operator``); ``None``: the defaults.
+
+    Examples:
+        >>> scripted_controller({"edge_fraction": 0.8}).config.edge_fraction
+        0.8
+    """
+    if config is None or isinstance(config, PredatorPreyConfig):
+        return PredatorPreyController(config or PredatorPreyConfig())
+    return PredatorPreyController(PredatorPreyConfig(**config))
+
+
+def scripted_predators(env: EnvBase | None = None) -> PredatorPreyController:
+    """The predator-prey ``heuristic`` yardstick: the data's scripted controllers (defaults)."""
+    return scripted_controller()
+
+
+def random_predators(
+    env: EnvBase, prey: TensorDictModuleBase | None = None
+) -> TensorDictSequential:
+    """Uniformly random predator moves, the prey driven by ``prey`` (a controller of both).
+
+    ``prey`` writes both groups' actions (as
+    :class:`~torchrl_bv.data.operators.PredatorPreyController` does; defaults to
+    :func:`scripted_controller`); the predators' are then replaced by torchrl's
+    :class:`~torchrl.envs.utils.RandomPolicy` draws. The predator-prey ``random``
+    yardstick.
+
+    Examples:
+        >>> from torchrl_bv.data.collect import make_predator_prey_env
+        >>> env = make_predator_prey_env()
+        >>> episode = run_episode(env, random_predators(env), seed=0, max_steps=3)
+        >>> episode["adversary", "action"].shape
+        torch.Size([3, 3])
+        >>> env.close()
+    """
+    group = PREDATOR_PREY.adversary
+    key = KEYS.group(group, KEYS.action)
+    moves = RandomPolicy(env.full_action_spec[key], action_key=key)
+    return TensorDictSequential(scripted_controller() if prey is None else prey, moves)
+
+
+def run_episode(
+    env: EnvBase, policy: Any, *, seed: int, max_steps: int, episode: int = 0
+) -> TensorDictBase:
+    """One seeded episode of ``policy`` in ``env``, at most ``max_steps`` steps, ``[T]``.
+
+    ``env.reset(seed=seed)`` starts it and ``torch.manual_seed(seed)`` seeds the policy's
+    draws; it ends at the first ``done`` (or after ``max_steps``). The result holds the
+    rollout's entries plus ``"episode"`` (``episode``) and ``"step"`` (0, 1, ...).
+    """
+    torch.manual_seed(seed)
+    start = env.reset(seed=seed)
+    rollout = env.rollout(
+        max_steps, policy, auto_reset=False, tensordict=start, break_when_any_done=True
+    )
+    steps = rollout.shape[0]
+    rollout.set(KEYS.episode, torch.full((steps,), episode, dtype=torch.int64))
+    rollout.set(KEYS.step, torch.arange(steps))
+    return rollout
+
+
+def timed_out(episode: TensorDictBase) -> bool:
+    """Whether an episode (of :func:`run_episode`) hit its step limit without terminating.
+
+    The limit is ``max_steps`` or the environment's own (a truncation); an episode that
+    ended with ``("next", "terminated")`` did not time out.
+    """
+    return not bool(episode.get(KEYS.next_terminated)[-1])
+
+
+def lunar_lander_metrics(episode: TensorDictBase) -> dict[str, Any]:
+    """Outcome of one LunarLander episode (the output of :func:`run_episode`).
+
+    ``landed``: it ended with gymnasium's +100 (the lander came to rest); ``over_pad``: the
+    final ``|x|`` is within the pad (between the flags, ``|x| <= 0.2``), whatever the
+    height; ``success``: both, i.e. at rest on the pad;
+    ``crashed``: it ended with -100 inside the arena (the body touched the ground);
+    ``out_of_bounds``: it ended with ``|x| >= 1``; ``timeout``: it had not ended after the
+    episode's last step. Also the ``return``, ``steps`` and ``final_distance`` (to the pad's
+    centre, in the observation's units).
+
+    Examples:
+        >>> env = make_lunar_lander()
+        >>> episode = run_episode(env, RandomPolicy(env.action_spec), seed=0, max_steps=1000)
+        >>> m = lunar_lander_metrics(episode)
+        >>> m["success"], m["crashed"] or m["out_of_bounds"] or m["timeout"]
+        (False, True)
+        >>> env.close()
+    """
+    reward = episode.get(KEYS.next_reward).squeeze(-1)
+    final = episode.get(KEYS.next_observation)[-1]
+    terminated = not timed_out(episode)
+    last = float(reward[-1])
+    x = float(final[0])
+    landed = terminated and last == TERMINAL_REWARD
+    failed = terminated and last == -TERMINAL_REWARD
+    over_pad = abs(x) <= LUNAR_LANDER_PAD_HALF_WIDTH
+    return {
+        "return": float(reward.double().sum()),
+        "steps": int(episode.shape[0]),
+        "success": landed and over_pad,
+        "landed": landed,
+        "over_pad": over_pad,
+        "crashed": failed and abs(x) < 1.0,
+        "out_of_bounds": failed and abs(x) >= 1.0,
+        "timeout": not terminated,
+        "final_distance": float(final[:2].norm()),
+    }
+
+
+def predator_prey_metrics(episode: TensorDictBase) -> dict[str, Any]:
+    """Capture statistics of one predator-prey episode (the output of :func:`run_episode`).
+
+    A step captures when a predator is within the capture radius of the prey after it
+    (mpe2 pays each predator +10 per such contact). ``capture``: some step did;
+    ``capture_step``: the first one, counted from 1 (``None`` without a capture);
+    ``captures``: predator-prey contacts summed over the steps; ``return``: one predator's
+    summed reward (all predators get the same); ``steps``; ``timeout``: it ran to the step
+    limit (:func:`timed_out`; simple_tag never terminates, so every episode does).
+
+    Examples:
+        >>> from torchrl_bv.data.collect import make_predator_prey_env
+        >>> env = make_predator_prey_env()
+        >>> m = predator_prey_metrics(run_episode(env, scripted_predators(), seed=0, max_steps=25))
+        >>> m["steps"], m["timeout"], m["captures"] >= int(m["capture"])
+        (25, True, True)
+        >>> env.close()
+    """
+    group = PREDATOR_PREY.adversary
+    obs = episode.get(KEYS.next_group(group, KEYS.observation))
+    contacts = (prey_distances(obs) < CAPTURE_RADIUS).sum(-1)  # [T]
+    hits = torch.nonzero(contacts > 0).flatten()
+    reward = episode.get(KEYS.next_group(group, KEYS.reward))[:, 0, 0]
+    return {
+        "return": float(reward.double().sum()),
+        "steps": int(episode.shape[0]),
+        "capture": bool(hits.numel() > 0),
+        "capture_step": int(hits[0]) + 1 if hits.numel() else None,
+        "captures": int(contacts.sum()),
+        "timeout": timed_out(episode),
+    }
