@@ -125,6 +125,26 @@ def test_evaluate_predator_prey_reports_captures(cli, tmp_path, trained):
         assert "capture_rate" in yardstick["summary"]
 
 
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("planner.name=ilqr", "planner.name: expected one of cem, mppi, got 'ilqr'."),
+        ("planner.horizon=0", "planner.horizon: expected an integer >= 1, got 0."),
+        ("planner.population=0", "planner.population: expected an integer >= 1, got 0."),
+        ("planner.iterations=-1", "planner.iterations: expected an integer >= 1, got -1."),
+        ("planner.elites=200", "planner.elites: expected at most population (100), got 200."),
+        ("planner.temperature=0", "planner.temperature: expected a finite number > 0, got 0.0."),
+    ],
+)
+def test_planner_options_are_refused_by_the_planner_check_naming_the_key(
+    cli, tmp_path, fake_run_factory, override, message
+):
+    run = fake_run_factory(tmp_path / "run", test={"nll_mean": 1.0})
+    status, _, err = cli("evaluate", run, "episodes=1", override)
+    assert status == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert message in err
+
+
 def test_evaluate_is_refused_in_one_line_without_a_model(cli, tmp_path, fake_run_factory):
     run = fake_run_factory(tmp_path / "no_model", test={"nll_mean": 1.0})  # no checkpoint
     status, _, err = cli("evaluate", run, "episodes=1")

@@ -7,7 +7,14 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_bv.data import load_dataset
-from torchrl_bv.envs import ModelEnv, MPCPolicy, PlannedReturn, PursuitReward, make_planner
+from torchrl_bv.envs import (
+    ModelEnv,
+    MPCPolicy,
+    PlannedReturn,
+    PursuitReward,
+    check_planner_options,
+    make_planner,
+)
 from torchrl_bv.modules import GaussianWorldModel
 
 GOAL = torch.tensor([0.8, -0.5])
@@ -78,6 +85,28 @@ def test_make_planner_checks_its_options():
         make_planner(dream, "ilqr")
     with pytest.raises(ValueError, match="horizon"):
         make_planner(dream, horizon=0)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"name": "ilqr"}, "name: expected one of cem, mppi, got 'ilqr'."),
+        ({"horizon": 0}, "horizon: expected an integer >= 1, got 0."),
+        ({"population": 2.5}, "population: expected an integer >= 1, got 2.5."),
+        ({"iterations": True}, "iterations: expected an integer >= 1, got True."),
+        ({"population": 4, "elites": 8}, "elites: expected at most population (4), got 8."),
+        ({"temperature": 0.0}, "temperature: expected a finite number > 0, got 0.0."),
+        ({"name": "mppi", "temperature": math.inf}, "expected a finite number > 0, got inf."),
+    ],
+)
+def test_the_factory_and_its_check_refuse_alike(options, message):
+    """check_planner_options is make_planner's own check (the CLI's source of truth)."""
+    dream = ModelEnv(_linear_system(), _goal_reward)
+    with pytest.raises(ValueError) as direct:
+        check_planner_options(**options)
+    with pytest.raises(ValueError) as built:
+        make_planner(dream, **options)
+    assert str(direct.value).endswith(message) and str(built.value) == str(direct.value)
 
 
 def test_pursuit_reward_equals_the_recorded_predator_reward(datasets):

@@ -7,7 +7,13 @@
   termination from the state (where they differ from gymnasium's: :mod:`.lunar_lander`);
   :class:`PursuitReward`: the predators' reward of MPE predator-prey;
 - :func:`make_planner`, :class:`MPCPolicy`: torchrl's ``CEMPlanner`` / ``MPPIPlanner`` on a
-  :class:`ModelEnv`, as the policy of the real environment.
+  :class:`ModelEnv`, as the policy of the real environment (:func:`check_planner_options`:
+  the checks of their options);
+- :mod:`.episodes`: seeded episodes in the real environments, their scores and the
+  yardsticks (imported on use: it loads gymnasium and mpe2).
+
+Which reward, termination, real environment and scores an environment uses is declared in
+the environment registry, :mod:`torchrl_bv.environments`.
 """
 
 from torchrl_bv.envs.lunar_lander import (
@@ -18,7 +24,13 @@ from torchrl_bv.envs.lunar_lander import (
     lunar_lander_shaping,
 )
 from torchrl_bv.envs.model_env import ModelEnv, RewardFn, TerminationFn
-from torchrl_bv.envs.mpc import PLANNERS, MPCPolicy, PlannedReturn, make_planner
+from torchrl_bv.envs.mpc import (
+    PLANNERS,
+    MPCPolicy,
+    PlannedReturn,
+    check_planner_options,
+    make_planner,
+)
 from torchrl_bv.envs.pursuit import CAPTURE_RADIUS, PursuitReward, prey_distances
 
 __all__ = [
@@ -32,6 +44,7 @@ __all__ = [
     "PursuitReward",
     "RewardFn",
     "TerminationFn",
+    "check_planner_options",
     "lunar_lander_fuel",
     "lunar_lander_outcome",
     "lunar_lander_shaping",

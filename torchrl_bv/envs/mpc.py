@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import torch
@@ -13,7 +14,7 @@ from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_bv.envs.model_env import ModelEnv
 
-__all__ = ["PLANNERS", "MPCPolicy", "PlannedReturn", "make_planner"]
+__all__ = ["PLANNERS", "MPCPolicy", "PlannedReturn", "check_planner_options", "make_planner"]
 
 #: Planner names understood by :func:`make_planner`.
 PLANNERS = ("cem", "mppi")
@@ -53,10 +54,50 @@ class PlannedReturn(TensorDictModuleBase):
         return tensordict
 
 
-def _positive_int(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
-    return value
+def check_planner_options(
+    name: str = "cem",
+    *,
+    horizon: int = 12,
+    population: int = 64,
+    iterations: int = 3,
+    elites: int = 8,
+    temperature: float = 1.0,
+) -> None:
+    """Refuses the options that :func:`make_planner` cannot build a planner with.
+
+    The one place these options are checked: :func:`make_planner` calls it, and
+    ``torchrl-bv evaluate`` calls it before loading any model (its ``planner.*`` keys).
+
+    Raises:
+        ValueError: one line that starts with the option's name, e.g.
+            ``"horizon: expected an integer >= 1, got 0."``.
+
+    Examples:
+        >>> check_planner_options("cem", horizon=10, population=100, elites=10)
+        >>> check_planner_options("cem", population=4, elites=8)
+        Traceback (most recent call last):
+        ...
+        ValueError: elites: expected at most population (4), got 8.
+    """
+    if name not in PLANNERS:
+        raise ValueError(f"name: expected one of {', '.join(PLANNERS)}, got {name!r}.")
+    for key, value in (
+        ("horizon", horizon),
+        ("population", population),
+        ("iterations", iterations),
+        ("elites", elites),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{key}: expected an integer >= 1, got {value!r}.")
+    if elites > population:
+        raise ValueError(f"elites: expected at most population ({population}), got {elites}.")
+    if (
+        isinstance(temperature, bool)
+        or not isinstance(temperature, (int, float))
+        or not math.isfinite(temperature)
+        or temperature <= 0
+    ):
+        raise ValueError(f"temperature: expected a finite number > 0, got {temperature!r}.")
 
 
 def make_planner(
@@ -80,7 +121,12 @@ def make_planner(
         population (int): candidates per iteration (``num_candidates``).
         iterations (int): refinements of the action distribution (``optim_steps``).
         elites (int): best candidates that refit it (``top_k``), at most ``population``.
-        temperature (float): MPPI's inverse temperature on the returns (MPPI only).
+        temperature (float): MPPI's inverse temperature on the returns (MPPI only; a
+            finite number > 0 either way).
+
+    Raises:
+        ValueError: ``env`` is not a :class:`ModelEnv`, or an option is refused by
+            :func:`check_planner_options`.
 
     Examples:
         >>> from torchrl_bv.modules import GaussianWorldModel
@@ -91,34 +137,27 @@ def make_planner(
     """
     if not isinstance(env, ModelEnv):
         raise ValueError(f"env must be a ModelEnv, got {type(env).__name__}.")
-    for key, value in (
-        ("horizon", horizon),
-        ("population", population),
-        ("iterations", iterations),
-        ("elites", elites),
-    ):
-        _positive_int(key, value)
-    if elites > population:
-        raise ValueError(f"elites ({elites}) must be at most population ({population}).")
+    check_planner_options(
+        name,
+        horizon=horizon,
+        population=population,
+        iterations=iterations,
+        elites=elites,
+        temperature=temperature,
+    )
     reward_key = ("next", env.tensor_keys.reward)
     if name == "cem":
         return CEMPlanner(env, horizon, iterations, population, elites, reward_key=reward_key)
-    if name == "mppi":
-        if isinstance(temperature, bool) or not isinstance(temperature, (int, float)):
-            raise ValueError(f"temperature must be a number > 0, got {temperature!r}.")
-        if not temperature > 0:
-            raise ValueError(f"temperature must be > 0, got {temperature!r}.")
-        return MPPIPlanner(
-            env,
-            PlannedReturn(reward_key),
-            float(temperature),
-            horizon,
-            iterations,
-            population,
-            elites,
-            reward_key=reward_key,
-        )
-    raise ValueError(f"name must be one of {', '.join(PLANNERS)}, got {name!r}.")
+    return MPPIPlanner(
+        env,
+        PlannedReturn(reward_key),
+        float(temperature),
+        horizon,
+        iterations,
+        population,
+        elites,
+        reward_key=reward_key,
+    )
 
 
 class MPCPolicy(TensorDictModuleBase):

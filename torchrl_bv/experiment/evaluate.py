@@ -77,28 +77,34 @@ def _int_at_least(cfg: DictConfig, key: str, low: int) -> int:
 
 
 def check_evaluate_config(cfg: DictConfig) -> None:
-    """Range and choice checks of the ``evaluate`` configuration (one line each)."""
-    from torchrl_bv.envs import PLANNERS
+    """Range and choice checks of the ``evaluate`` configuration (one line each).
+
+    The ``planner`` node is checked by :func:`torchrl_bv.envs.check_planner_options`, the
+    checks of the planner factory itself; its ``ValueError`` becomes a
+    :class:`~torchrl_bv.experiment.errors.ConfigError` naming the ``planner.*`` key.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> from torchrl_bv.experiment.evaluate_schema import EvaluateRunConfig
+        >>> cfg = OmegaConf.structured(EvaluateRunConfig(dir="runs/x"))
+        >>> cfg.planner.horizon = 0
+        >>> check_evaluate_config(cfg)
+        Traceback (most recent call last):
+        ...
+        torchrl_bv.experiment.errors.ConfigError: planner.horizon: expected an integer >= 1, got 0.
+    """
+    from torchrl_bv.envs import check_planner_options
 
     if cfg.dir is None:
         raise ConfigError(
             "dir: name the run or sweep directory to evaluate (torchrl-bv evaluate DIR ...)."
         )
-    if cfg.planner.name not in PLANNERS:
-        raise ConfigError(
-            f"planner.name: expected one of {', '.join(PLANNERS)}, got {cfg.planner.name!r}."
-        )
-    for key in ("planner.horizon", "planner.population", "planner.iterations", "planner.elites"):
-        _int_at_least(cfg, key, 1)
-    if cfg.planner.elites > cfg.planner.population:
-        raise ConfigError(
-            f"planner.elites: expected at most planner.population ({cfg.planner.population}), "
-            f"got {cfg.planner.elites}."
-        )
-    if not math.isfinite(cfg.planner.temperature) or cfg.planner.temperature <= 0:
-        raise ConfigError(
-            f"planner.temperature: expected a finite number > 0, got {cfg.planner.temperature!r}."
-        )
+    options = OmegaConf.to_container(cfg.planner)
+    assert isinstance(options, dict)
+    try:
+        check_planner_options(**options)
+    except (TypeError, ValueError) as err:  # TypeError: a key the planner does not take
+        raise ConfigError(f"planner.{err}") from None
     episodes = _int_at_least(cfg, "episodes", 1)
     seed = _int_at_least(cfg, "seed", 0)
     if seed + episodes - 1 > SEED_MAX:
