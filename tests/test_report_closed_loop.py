@@ -29,14 +29,14 @@ def _episode(i, success, ret):
     }
 
 
-def _write(path, episodes, *, method, run_seed=None, policy="cem"):
-    from torchrl_bv.experiment.closed_loop import summarise_episodes
+def _write(path, episodes, *, method, run_seed=None, policy="cem", env="lunar_lander"):
+    from torchrl_bv.experiment.evaluate import summarise_episodes
 
     path.mkdir(parents=True, exist_ok=True)
     record = {
         "format": 1,
         "method": method,
-        "settings": {"env": "lunar_lander", "policy": policy, "seed": 1000, "max_steps": 400},
+        "settings": {"env": env, "policy": policy, "seed": 1000, "max_steps": 400},
         "summary": summarise_episodes(episodes),
         "episodes": episodes,
     }
@@ -92,3 +92,53 @@ def test_report_without_evaluations_has_no_closed_loop_section(tmp_path, fake_ru
     out = make_report(run)
     assert "Closed loop" not in (out / "report.md").read_text()
     assert not list(out.glob("closed_loop*"))
+
+
+def test_figure_shows_a_zero_rate_as_a_value_and_has_a_timeout_panel(tmp_path):
+    """Issue #22: a rate of 0 was an empty panel, and timeouts were not drawn at all."""
+    from torchrl_bv.report.evaluation import closed_loop_plot, find_evaluations, group_evaluations
+
+    root = tmp_path / "sweep"
+    for name, timeouts in (("heuristic", (True, True)), ("random", (False, True))):
+        episodes = [_episode(i, False, -100.0) | {"crashed": False} for i in range(2)]
+        for e, timeout in zip(episodes, timeouts):
+            e["timeout"] = timeout
+        _write(root / "yardsticks" / "lunar_lander" / name, episodes, method=name, policy=name)
+    groups = group_evaluations(find_evaluations(root))
+    fig = closed_loop_plot(groups, "lunar_lander")
+    panels = {ax.get_title(): ax for ax in fig.axes}
+    assert list(panels) == ["success", "crash", "out of bounds", "timeout", "return"]
+    for title in ("success", "crash", "out of bounds"):  # no episode: 0 for both groups
+        ax = panels[title]
+        assert [t.get_text() for t in ax.texts] == ["0.00", "0.00"], title
+        marks = ax.collections[-1].get_offsets()  # a marker at every bar's end
+        assert marks[:, 0].tolist() == [0.0, 0.0]
+    assert [t.get_text() for t in panels["timeout"].texts] == ["1.00", "0.50"]
+    assert [t.get_text() for t in panels["return"].texts] == ["-100", "-100"]
+
+
+def test_predator_prey_table_has_the_registry_columns(tmp_path):
+    episodes = [
+        {"episode": i, "seed": i, "return": 10.0 * i, "steps": 25, "capture": i == 1,
+         "capture_step": 7 if i == 1 else None, "captures": 2 * i, "timeout": True}
+        for i in range(2)
+    ]  # fmt: skip
+    _write(
+        tmp_path / "yardsticks" / "predator_prey" / "heuristic",
+        episodes,
+        method="heuristic",
+        policy="heuristic",
+        env="predator_prey",
+    )
+    from torchrl_bv.report.evaluation import closed_loop_section
+
+    out = tmp_path / "report"
+    out.mkdir()
+    section = "\n".join(closed_loop_section(tmp_path, out)).split("### predator_prey", 1)[1]
+    header, _, row = section.strip().splitlines()[:3]
+    assert header.startswith(
+        "| policy | method | n | capture | first capture step | captures | timeout | return |"
+    )
+    # capture 1 of 2; first capture step 7 (one value, no CI); timeout in every episode
+    assert row.startswith("| heuristic | - | 2 episodes | 0.5 ± 6.35 | 7 | 1 ± 12.7 | 1 ± 0 |")
+    assert (out / "closed_loop_predator_prey.png").is_file()

@@ -7,12 +7,17 @@ a cell is the mean over the group's runs (training seeds) of each run's episode 
 the half-width of its 95% confidence interval. A yardstick has no training seed: its
 cell is the mean over its episodes with their 95% CI. Written into the report:
 
-- ``closed_loop_<env>.png``: one panel per metric (LunarLander: success, crash and
-  out-of-bounds rates, return; predator-prey: capture rate, first capture step, return),
-  one bar per group with the CI as whiskers;
+- ``closed_loop_<env>.png``: one panel per metric that the environment registry
+  (:mod:`torchrl_bv.environments`, ``Metric.figure``) draws (LunarLander: success, crash,
+  out-of-bounds and timeout rates, return; predator-prey: capture rate, first capture
+  step, return), one bar per group with the CI as whiskers and its value written beside
+  it (a rate of 0 is a marker at 0, not an empty panel);
 - a section of ``report.md`` with the same numbers, the planning cost per real step and the
   model's open-loop NLL along the executed trajectories;
 - ``closed_loop.json``: the numbers at full precision.
+
+The columns of an environment are its registry metrics followed by the planning cost and
+the model's open-loop error (:data:`CLOSED_LOOP_METRICS`). The module imports no torch.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
+from torchrl_bv.environments import ENVIRONMENTS, Environment
 from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.files import atomic_write_text
 from torchrl_bv.names import EVALUATION_FILE
@@ -35,7 +41,10 @@ from torchrl_bv.report.summary import format_stat
 
 __all__ = [
     "CLOSED_LOOP_METRICS",
+    "PLANNING_COLUMNS",
     "EvaluationGroup",
+    "closed_loop_figure",
+    "closed_loop_plot",
     "closed_loop_section",
     "find_evaluations",
     "group_evaluations",
@@ -43,33 +52,26 @@ __all__ = [
 
 FIGURE_PREFIX = "closed_loop"
 
-# (column title, summary key of evaluation.json, per-episode key), per environment.
+# Columns of every environment after its own metrics: (title, summary key, episode key).
+PLANNING_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("plan CPU ms/step", "planning_cpu_ms_per_step", ""),
+    ("model calls/step", "model_calls_per_step_mean", "model_calls_per_step"),
+    ("open-loop NLL H=10", "model_open_loop_nll_h10_mean", "model_open_loop_nll_h10"),
+)
+
+
+def _columns(env: Environment) -> tuple[tuple[str, str, str], ...]:
+    return tuple((m.title, m.summary_key, m.key) for m in env.metrics) + PLANNING_COLUMNS
+
+
+#: (column title, summary key of evaluation.json, per-episode key), per environment: the
+#: registry's metrics of each environment, then :data:`PLANNING_COLUMNS`.
 CLOSED_LOOP_METRICS: dict[str, tuple[tuple[str, str, str], ...]] = {
-    "lunar_lander": (
-        ("success", "success_rate", "success"),
-        ("crash", "crashed_rate", "crashed"),
-        ("out of bounds", "out_of_bounds_rate", "out_of_bounds"),
-        ("timeout", "timeout_rate", "timeout"),
-        ("return", "return_mean", "return"),
-        ("final distance", "final_distance_mean", "final_distance"),
-        ("steps", "steps_mean", "steps"),
-        ("plan CPU ms/step", "planning_cpu_ms_per_step", ""),
-        ("model calls/step", "model_calls_per_step_mean", "model_calls_per_step"),
-        ("open-loop NLL H=10", "model_open_loop_nll_h10_mean", "model_open_loop_nll_h10"),
-    ),
-    "predator_prey": (
-        ("capture", "capture_rate", "capture"),
-        ("first capture step", "capture_step_mean", "capture_step"),
-        ("captures", "captures_mean", "captures"),
-        ("return", "return_mean", "return"),
-        ("plan CPU ms/step", "planning_cpu_ms_per_step", ""),
-        ("model calls/step", "model_calls_per_step_mean", "model_calls_per_step"),
-        ("open-loop NLL H=10", "model_open_loop_nll_h10_mean", "model_open_loop_nll_h10"),
-    ),
+    name: _columns(env) for name, env in ENVIRONMENTS.items()
 }
-_FIGURE_METRICS = {
-    "lunar_lander": ("success_rate", "crashed_rate", "out_of_bounds_rate", "return_mean"),
-    "predator_prey": ("capture_rate", "capture_step_mean", "return_mean"),
+_FIGURE_METRICS: dict[str, tuple[str, ...]] = {
+    name: tuple(m.summary_key for m in env.metrics if m.figure)
+    for name, env in ENVIRONMENTS.items()
 }
 
 
@@ -193,30 +195,52 @@ def _table(groups: Sequence[EvaluationGroup], env: str) -> list[str]:
     return lines
 
 
-def closed_loop_figure(groups: Sequence[EvaluationGroup], env: str, out_dir: Path) -> Path | None:
-    """Bars of the main closed-loop metrics of ``env`` (module docstring), one per group."""
+def _value_label(mean: float, rate: bool) -> str:
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.2f}" if rate else f"{mean:.3g}"
+
+
+def closed_loop_plot(groups: Sequence[EvaluationGroup], env: str) -> Figure | None:
+    """The figure of :func:`closed_loop_figure` (``None`` when no drawn metric has a value).
+
+    Every bar has its mean written beside it and a marker at its end, so that a rate of 0
+    (no episode crashed, none timed out) reads as 0 instead of an empty panel.
+    """
     keys = [k for k in _FIGURE_METRICS[env] if any(g.stats[k][2] for g in groups)]
     if not keys:
         return None
     titles = {key: title for title, key, _ in CLOSED_LOOP_METRICS[env]}
-    fig = Figure(figsize=(3.8 * len(keys) + 2.0, max(3.0, 0.36 * len(groups) + 1.8)))
+    fig = Figure(figsize=(3.4 * len(keys) + 2.0, max(3.0, 0.36 * len(groups) + 1.8)))
     axes = fig.subplots(1, len(keys), sharey=True, squeeze=False)[0]
     ys = list(range(len(groups)))
     colors = ["0.6" if g.records[0].is_yardstick else f"C{i % 10}" for i, g in enumerate(groups)]
     for ax, key in zip(axes, keys):
+        rate = key.endswith("_rate")
         means = [g.stats[key][0] for g in groups]
         errs = [0.0 if math.isnan(g.stats[key][1]) else g.stats[key][1] for g in groups]
         ax.barh(ys, means, xerr=errs, capsize=3, color=colors, height=0.7)
+        ax.scatter(means, ys, marker="|", s=160, c=colors, zorder=3)
+        for y, mean, err in zip(ys, means, errs):
+            end = 0.0 if math.isnan(mean) else mean + (err if mean >= 0 else -err)
+            ax.annotate(
+                _value_label(mean, rate),
+                (end, y),
+                xytext=(4 if mean >= 0 or math.isnan(mean) else -4, 0),
+                textcoords="offset points",
+                ha="left" if mean >= 0 or math.isnan(mean) else "right",
+                va="center",
+                fontsize=8,
+            )
         ax.axvline(0.0, color="black", linewidth=0.6)
-        unit = (
-            "fraction of episodes"
-            if key.endswith("_rate")
-            else ("steps" if "step" in key else "summed reward")
-        )
+        unit = "fraction of episodes" if rate else ("steps" if "step" in key else "summed reward")
         ax.set_title(titles[key])
         ax.set_xlabel(unit)
-        if key.endswith("_rate"):
-            ax.set_xlim(0.0, 1.0)
+        if rate:
+            ax.set_xlim(0.0, 1.2)  # room for the labels of a rate of 1
+            ax.set_xticks([0.0, 0.25, 0.5, 0.75, 1.0])
+        else:
+            ax.margins(x=0.25)
         ax.grid(alpha=0.3, axis="x")
     axes[0].set_yticks(ys)
     axes[0].set_yticklabels(
@@ -231,6 +255,14 @@ def closed_loop_figure(groups: Sequence[EvaluationGroup], env: str, out_dir: Pat
         "over episodes for the grey yardsticks)"
     )
     fig.tight_layout()
+    return fig
+
+
+def closed_loop_figure(groups: Sequence[EvaluationGroup], env: str, out_dir: Path) -> Path | None:
+    """Bars of the drawn closed-loop metrics of ``env`` (module docstring), one per group."""
+    fig = closed_loop_plot(groups, env)
+    if fig is None:
+        return None
     return _save(fig, out_dir / f"{FIGURE_PREFIX}_{_slug(env)}.png")
 
 
@@ -255,7 +287,8 @@ def closed_loop_section(directory: Path, out_dir: Path) -> list[str]:
         "Model-predictive control in the real environment with each trained model. Model rows: "
         "mean over the runs (training seeds) of each run's episode mean ± the half-width of its "
         "95% CI; yardstick rows (no model): mean over the episodes ± 95% CI. Rates are "
-        "fractions of episodes; plan CPU ms/step is the process CPU time of planning per real "
+        "fractions of episodes (timeout: the episode reached the step limit, max_steps, "
+        "without terminating); plan CPU ms/step is the process CPU time of planning per real "
         "step; open-loop NLL H=10 is the model's raw NLL 10 steps ahead along the executed "
         "trajectories (nats).",
         "",
