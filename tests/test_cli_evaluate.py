@@ -105,13 +105,44 @@ def test_evaluate_writes_finite_numbers_and_resumes_per_episode(cli, tmp_path, t
 def test_evaluate_predator_prey_reports_captures(cli, tmp_path, trained):
     run = tmp_path / "pp"
     shutil.copytree(trained["predator_prey"], run)
-    status, _, err = cli("evaluate", run, "episodes=1", *TINY, "planner.name=mppi")
+    status, _, err = cli(
+        "evaluate", run, "episodes=1", *TINY, "planner.name=mppi", "yardsticks=[heuristic,random]"
+    )
     assert status == 0, err
     record = json.loads((run / "evaluation.json").read_text())
     _finite_numbers(record)
     episode = record["episodes"][0]
     assert episode["steps"] == 12 and isinstance(episode["capture"], bool)
     assert episode["model_calls_per_step"] == 2 and "capture_rate" in record["summary"]
+    # 12 of simple_tag's 25 steps: the episode ran to max_steps without terminating
+    assert episode["timeout"] is True and record["summary"]["timeout_rate"] == 1.0
+    # issue #18: both yardsticks run on predator-prey (random ended in a traceback)
+    for name in ("heuristic", "random"):
+        path = run / "yardsticks" / "predator_prey" / name / "evaluation.json"
+        yardstick = json.loads(path.read_text())
+        assert yardstick["method"] == name and yardstick["settings"]["max_steps"] == 12
+        assert [e["seed"] for e in yardstick["episodes"]] == [1000]
+        assert "capture_rate" in yardstick["summary"]
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("planner.name=ilqr", "planner.name: expected one of cem, mppi, got 'ilqr'."),
+        ("planner.horizon=0", "planner.horizon: expected an integer >= 1, got 0."),
+        ("planner.population=0", "planner.population: expected an integer >= 1, got 0."),
+        ("planner.iterations=-1", "planner.iterations: expected an integer >= 1, got -1."),
+        ("planner.elites=200", "planner.elites: expected at most population (100), got 200."),
+        ("planner.temperature=0", "planner.temperature: expected a finite number > 0, got 0.0."),
+    ],
+)
+def test_planner_options_are_refused_by_the_planner_check_naming_the_key(
+    cli, tmp_path, fake_run_factory, override, message
+):
+    run = fake_run_factory(tmp_path / "run", test={"nll_mean": 1.0})
+    status, _, err = cli("evaluate", run, "episodes=1", override)
+    assert status == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert message in err
 
 
 def test_evaluate_is_refused_in_one_line_without_a_model(cli, tmp_path, fake_run_factory):
