@@ -28,9 +28,13 @@ __all__ = [
     "column_best",
     "column_count",
     "column_cvar",
+    "column_cvar_weights",
     "column_mean",
+    "column_mean_weights",
     "column_sum",
     "column_worst",
+    "column_worst_weights",
+    "sample_count",
     "idmo",
     "spmo",
     "spmo_mean_branch",
@@ -145,19 +149,104 @@ def column_cvar(
             (e.g. one level per column, or a 0-d tensor under :func:`torch.vmap`).
     """
     flat = _flat(loss)
-    if mask is None:
-        ordered = flat.sort(0, descending=True).values
-    else:
-        m = _flat(mask)
-        ordered = torch.where(m, flat, torch.full_like(flat, -torch.inf))
-        ordered = ordered.sort(0, descending=True).values
+    ordered = _worst_first(flat, mask).values
+    if mask is not None:
         # Invalid samples sort last and get a zero weight; select them out (0 * -inf).
         ordered = torch.where(torch.isneginf(ordered), torch.zeros_like(ordered), ordered)
+    return (_tail_weights(flat, mask, q) * ordered).sum(0)
+
+
+def _worst_first(flat: torch.Tensor, mask: torch.Tensor | None):
+    """``flat`` sorted from the worst per column, invalid samples last (as ``-inf``)."""
+    if mask is not None:
+        flat = torch.where(_flat(mask), flat, torch.full_like(flat, -torch.inf))
+    return flat.sort(0, descending=True)
+
+
+def _tail_weights(flat: torch.Tensor, mask: torch.Tensor | None, q) -> torch.Tensor:
+    """The CVaR weight ``w_j`` of the ``j``-th worst sample of every column, ``[N, M]``."""
     t = torch.as_tensor(q, dtype=flat.dtype, device=flat.device) * column_count(flat, mask)
     t = t.clamp_min(1.0)
     rank = torch.arange(flat.shape[0], dtype=flat.dtype, device=flat.device).unsqueeze(-1)
-    weights = (t - rank).clamp(0.0, 1.0) / t
-    return (weights * ordered).sum(0)
+    return (t - rank).clamp(0.0, 1.0) / t
+
+
+def sample_count(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Number of positions of the batch valid in at least one column, a 0-d tensor.
+
+    The count by which ``reduction="none"`` scales the per-sample terms (see
+    :meth:`~torchrl_bv.objectives.NLLLossBase.forward`).
+
+    Examples:
+        >>> import torch
+        >>> sample_count(torch.zeros(3, 2), torch.tensor([[True, False], [False, False],
+        ...                                                [True, True]]))
+        tensor(2.)
+    """
+    if mask is None:
+        return torch.tensor(_flat(loss).shape[0], dtype=loss.dtype, device=loss.device)
+    return _flat(mask).any(-1).sum().to(loss.dtype)
+
+
+def column_mean_weights(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-sample weights of :func:`column_mean`: ``1 / n`` on the ``n`` valid samples.
+
+    The weights ``w`` of a statistic ``S`` are its (sub)gradient with respect to the
+    per-sample losses, so ``S = sum_i w_i l_i`` per column (every statistic here is
+    positively homogeneous); they are shaped like ``loss``, 0 where masked.
+
+    Examples:
+        >>> import torch
+        >>> column_mean_weights(torch.zeros(4, 1), torch.tensor([[True], [True], [False],
+        ...                                                      [True]])).squeeze(-1)
+        tensor([0.3333, 0.3333, 0.0000, 0.3333])
+    """
+    flat = _flat(loss)
+    weights = torch.ones_like(flat) / column_count(flat, mask).clamp_min(1)
+    if mask is not None:
+        weights = torch.where(_flat(mask), weights, torch.zeros_like(weights))
+    return weights.reshape(loss.shape)
+
+
+def column_worst_weights(loss: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-sample weights of :func:`column_worst`: 1 on the arg-max of every column.
+
+    Tied maxima share the weight equally, as the gradient of :func:`column_worst`
+    (``amax``) does; a column without valid samples has no weight.
+
+    Examples:
+        >>> import torch
+        >>> column_worst_weights(torch.tensor([[1.0], [3.0], [3.0], [2.0]])).squeeze(-1)
+        tensor([0.0000, 0.5000, 0.5000, 0.0000])
+    """
+    flat = _flat(loss)
+    hits = flat == column_worst(flat, mask)
+    if mask is not None:
+        hits = hits & _flat(mask)
+    weights = hits.to(flat.dtype)
+    return (weights / weights.sum(0).clamp_min(1)).reshape(loss.shape)
+
+
+def column_cvar_weights(
+    loss: torch.Tensor, mask: torch.Tensor | None = None, *, q: float | torch.Tensor
+) -> torch.Tensor:
+    """Per-sample weights of :func:`column_cvar`: the tail weights ``w_j`` in place.
+
+    The ``j``-th worst valid sample of a column gets ``w_j`` (so the weights are the
+    gradient of :func:`column_cvar`, ties ordered as its sort orders them).
+
+    Examples:
+        >>> import torch
+        >>> column_cvar_weights(torch.tensor([[0.0], [1.0], [3.0], [6.0]]), q=0.375).squeeze(-1)
+        tensor([0.0000, 0.0000, 0.3333, 0.6667])
+    """
+    flat = _flat(loss)
+    order = _worst_first(flat, mask).indices
+    ranked = _tail_weights(flat, mask, q).expand_as(flat)
+    weights = torch.zeros_like(flat).scatter(0, order, ranked)
+    if mask is not None:  # a column without valid samples: t = 1 would weigh a masked one
+        weights = torch.where(_flat(mask), weights, torch.zeros_like(weights))
+    return weights.reshape(loss.shape)
 
 
 def idmo(mean: torch.Tensor, worst: torch.Tensor, alpha: float | torch.Tensor) -> torch.Tensor:
