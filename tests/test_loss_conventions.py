@@ -168,16 +168,20 @@ def test_reduction_shapes(name, reduction, batch):
     assert out.shape == expected
 
 
-@pytest.mark.parametrize("name", LOSSES)
-def test_reduction_none_is_per_sample_and_sum_scales_mean(name):
-    td = transitions(10)
-    per_sample = build(name, reduction="none")(td)["loss_nll"]
-    mean = build(name)(td)["loss_nll"]
-    total = build(name, reduction="sum")(td)["loss_nll"]
-    nll = -make_model().agent_log_prob(td).squeeze(-1).detach()
-    torch.testing.assert_close(per_sample.detach(), nll - nll.min())
-    torch.testing.assert_close(total, 10 * mean)
-    torch.testing.assert_close(build(name, reduction=None)(td)["loss_nll"], mean)
+@pytest.mark.parametrize("name", ALL)
+def test_reduction_none_decomposes_the_mean_loss_and_sum_is_its_sum(name):
+    # TorchRL's meaning, which BCLoss checks: "none" holds per-element losses whose mean
+    # is the "mean" loss, and "sum" is their sum.
+    td = transitions(32)
+    per_sample = build(name, reduction="none")(td)[loss_key(name)]
+    mean = build(name)(td)[loss_key(name)]
+    total = build(name, reduction="sum")(td)[loss_key(name)]
+    torch.testing.assert_close(per_sample.mean(), mean)
+    torch.testing.assert_close(total, per_sample.sum())
+    torch.testing.assert_close(build(name, reduction=None)(td)[loss_key(name)], mean)
+    if name == "mean":  # the Mean loss's per-sample terms are the shifted NLLs themselves
+        nll = -make_model().agent_log_prob(td).squeeze(-1).detach()
+        torch.testing.assert_close(per_sample.detach(), nll - nll.min())
 
 
 @pytest.mark.parametrize("name", LOSSES)  # BCLoss accepts any string
@@ -267,6 +271,11 @@ def test_collector_mask_is_honoured(name):
     per_sample = build(name, reduction="none")(padded)[loss_key(name)]
     assert per_sample.shape == (2, 6)
     assert (per_sample[~mask] == 0).all()
+    # As TorchRL reduces a loss with the masks read from the input: the mean over the
+    # valid positions, the sum over all.
+    torch.testing.assert_close(per_sample[mask].mean(), loss(valid)[loss_key(name)])
+    total = build(name, reduction="sum")(padded)[loss_key(name)]
+    torch.testing.assert_close(total, per_sample.sum())
 
 
 @pytest.mark.parametrize("name", LOSSES)
@@ -352,6 +361,13 @@ def test_group_mask_and_collector_mask_combine(name):
         "cvar_spmo": spmo(cvar),
     }[name]
     torch.testing.assert_close(out["loss_nll"].detach(), expected)
+    # The per-sample decomposition of the same value: 8 valid positions, each column's
+    # terms on its own valid samples.
+    per_sample = make_loss(name, model, reduction="none")(td)["loss_nll"]
+    assert (per_sample[8:] == 0).all()
+    torch.testing.assert_close(per_sample[:8].mean().detach(), expected)
+    total = make_loss(name, model, reduction="sum")(td)["loss_nll"]
+    torch.testing.assert_close(total, per_sample.sum())
 
 
 def test_multi_group_filler_mask_follows_the_data_device():

@@ -70,8 +70,10 @@ def test_losses_equal_hand_computation(loss_cls, kwargs, expected):
     torch.testing.assert_close(out["nll_worst"], torch.tensor(7.0))
     utopia = kwargs.get("utopia", 1.0)
     torch.testing.assert_close(out["utopia"], torch.tensor(utopia))
-    for key in ("nll_mean", "nll_worst", "utopia", "alpha", "beta", "spmo_mean_branch"):
+    for key in ("nll_mean", "nll_worst", "utopia", "alpha", "beta"):
         assert not out[key].requires_grad
+    # Only the losses with a switch report its branch.
+    assert ("spmo_mean_branch" in out) == (loss_cls is SPMOLoss)
 
 
 def test_metrics_alpha_beta_and_branch():
@@ -85,7 +87,7 @@ def test_metrics_alpha_beta_and_branch():
     torch.testing.assert_close(spmo_worst["alpha"], torch.tensor(0.5))
     torch.testing.assert_close(spmo_worst["beta"], torch.tensor(0.1))
     mean = MeanNLLLoss(model)(td)
-    assert float(mean["alpha"]) == 0.0 and float(mean["spmo_mean_branch"]) == 1.0
+    assert float(mean["alpha"]) == 0.0 and "spmo_mean_branch" not in mean
     assert float(WorstNLLLoss(model)(td)["alpha"]) == 1.0
     assert float(IDMOLoss(model, alpha=0.2)(td)["beta"]) == 0.0
 
@@ -107,12 +109,16 @@ def test_multi_column_masked_hand_computation():
     spmo = SPMOLoss(model, alpha=0.6, beta=0.01)(td)
     torch.testing.assert_close(spmo["loss_nll"], torch.tensor(2.4 + 0.01 * 4.4 + 4.8 + 0.01 * 8.8))
     assert float(spmo["spmo_mean_branch"]) == 0.0
-    # Per sample (shaped like the batch): the columns' l_i summed, masked entries 0.
+    # Per sample (shaped like the batch, 0 where masked): n = 3 positions are valid, and
+    # each column's l_i counts n / n_m times (3 / 3 and 3 / 2), so that the mean of the
+    # three is the loss, 2 + 4, and "sum" is their sum.
     none = MeanNLLLoss(model, reduction="none")(td)["loss_nll"]
-    torch.testing.assert_close(none, torch.tensor([0.0 + 0.0, 2.0 + 0.0, 4.0 + 8.0]))
-    # "sum": every column's statistic times its number of valid samples (3 and 2).
+    torch.testing.assert_close(none, torch.tensor([0.0 + 0.0, 2.0 + 0.0, 4.0 + 1.5 * 8.0]))
     total = MeanNLLLoss(model, reduction="sum")(td)["loss_nll"]
-    torch.testing.assert_close(total, torch.tensor(3 * 2.0 + 2 * 4.0))
+    torch.testing.assert_close(total, torch.tensor(3 * (2.0 + 4.0)))
+    # Worst: n times each column's maximum, on its arg-max sample (row 2 in both).
+    none = WorstNLLLoss(model, reduction="none")(td)["loss_nll"]
+    torch.testing.assert_close(none, torch.tensor([0.0, 0.0, 3 * (4.0 + 8.0)]))
 
 
 def test_masked_samples_are_excluded():

@@ -18,6 +18,7 @@ from torchrl.objectives import LossModule
 from torchrl_bv.meta.objectives import nll_statistics
 from torchrl_bv.names import LOG_KEYS, EpochLogKeys
 from torchrl_bv.objectives import functional as F
+from torchrl_bv.objectives.common import check_trainable
 
 __all__ = ["LOG_KEYS", "EpochLogKeys"]
 
@@ -98,6 +99,7 @@ class EpochTrainerBase(ABC):
                 "loss_module must be a torchrl_bv.objectives loss (a torchrl LossModule with a "
                 f"world_model), got {type(loss_module).__name__}"
             )
+        check_trainable(loss_module)  # they minimise objective(): reduction="mean" only
         if meta_objective is not None and not callable(meta_objective):
             raise ValueError(
                 "meta_objective must be a callable (world_model, data) -> float, got "

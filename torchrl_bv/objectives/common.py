@@ -5,9 +5,15 @@ A loss is a statistic of the utopia-shifted per-sample NLLs ``l_i = NLL_i - u`` 
 :class:`NLLLossBase` and :class:`~torchrl.objectives.LossModule` (in that order), declares
 its settable coefficients in :attr:`NLLLossBase.coefficients` and implements
 :meth:`NLLLossBase._scalarize`, which receives the per-sample losses, their mask and the
-coefficients and returns one objective per model column. Everything else -- keys, the
-collector mask, ``reduction``, metrics, coefficient validation -- is done here, on top of
-the :class:`~torchrl.objectives.LossModule` machinery.
+coefficients and returns one objective per model column (and, for
+``reduction="none"``/``"sum"``, :meth:`NLLLossBase._sample_weights`). Everything else --
+keys, the collector mask, ``reduction``, metrics, coefficient validation -- is done here,
+on top of the :class:`~torchrl.objectives.LossModule` machinery.
+
+:meth:`NLLLossBase.objective` (which calls ``_scalarize``) is the extension point: the
+trainers (:class:`~torchrl_bv.meta.FixedAlphaTrainer`, the twins) call it directly and
+never call ``forward``, so a loss changes what is trained by its ``_scalarize``, not by
+overriding ``forward``; :func:`check_trainable` is what they check.
 """
 
 from __future__ import annotations
@@ -22,12 +28,19 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
+from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS, LossModule
 
 from torchrl_bv.modules.protocol import ProbabilisticWorldModel, check_world_model
 from torchrl_bv.objectives import functional as F
 
-__all__ = ["OUTPUT_KEYS", "REDUCTIONS", "Coefficient", "NLLLossBase", "valid_mask"]
+__all__ = [
+    "OUTPUT_KEYS",
+    "REDUCTIONS",
+    "Coefficient",
+    "NLLLossBase",
+    "check_trainable",
+    "valid_mask",
+]
 
 #: Accepted values of ``reduction`` (``None`` means ``"mean"``), as in TorchRL.
 REDUCTIONS = ("mean", "sum", "none")
@@ -35,7 +48,10 @@ REDUCTIONS = ("mean", "sum", "none")
 
 @dataclass(frozen=True)
 class _OutputKeys:
-    """Names of the entries of the TensorDict returned by the losses' ``forward``."""
+    """Names of the entries of the TensorDict returned by the losses' ``forward``.
+
+    ``spmo_mean_branch`` is only reported by the losses with a switch (the SPMO forms).
+    """
 
     loss: str = "loss_nll"
     nll_mean: str = "nll_mean"
@@ -147,22 +163,77 @@ def valid_mask(
     return mask
 
 
+def _column_values(name: str, value, world_model: ProbabilisticWorldModel):
+    """``value`` if it is a scalar or one value per column of ``world_model``, else raises."""
+    columns = world_model.num_columns
+    if isinstance(value, torch.Tensor) and value.numel() not in (1, columns):
+        raise ValueError(
+            f"{name} must be a scalar or one value per model column ({columns}), got a "
+            f"tensor of shape {tuple(value.shape)}."
+        )
+    return value
+
+
+def check_trainable(loss: nn.Module) -> None:
+    """Refuses a loss that the trainers would not train as its ``forward`` computes it.
+
+    The trainers (:class:`~torchrl_bv.meta.FixedAlphaTrainer`,
+    :class:`~torchrl_bv.meta.TwinMetaOptimizer`) minimise ``loss.objective()``, the
+    ``reduction="mean"`` loss, and never call ``forward``: a loss built with another
+    ``reduction`` would silently train as ``"mean"``, so it is refused. (A subclass
+    changes what is trained through ``_scalarize``, which ``objective`` calls.)
+
+    Raises:
+        ValueError: one line naming ``reduction``, for a reduction other than
+            ``None``/``"mean"``.
+
+    Examples:
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import MeanNLLLoss
+        >>> check_trainable(MeanNLLLoss(GaussianWorldModel(2, 1)))
+        >>> check_trainable(MeanNLLLoss(GaussianWorldModel(2, 1), reduction="sum"))
+        Traceback (most recent call last):
+        ...
+        ValueError: reduction: the trainers minimise MeanNLLLoss.objective(), ...
+    """
+    reduction = getattr(loss, "reduction", None)
+    if reduction not in (None, "mean"):
+        raise ValueError(
+            f"reduction: the trainers minimise {type(loss).__name__}.objective(), the "
+            f"reduction='mean' loss; got reduction={reduction!r} (build the loss with "
+            "reduction='mean', the default)."
+        )
+
+
 class NLLLossBase:
     """Base of the world-model losses; place it before ``LossModule`` in the bases.
 
     (TorchRL's loss metaclass wraps ``forward`` once per class of the hierarchy; keeping
     the shared code in a plain base wraps the hot path once per concrete loss.)
 
-    Subclasses set :attr:`coefficients` and implement :meth:`_scalarize`. The losses
-    follow TorchRL's conventions: keys are set with :meth:`set_keys`; the validity masks
-    TorchRL writes (``("collector", "mask")``, see ``loss_mask_key``) and the world
-    model's own per-agent masks exclude samples from every statistic; ``reduction`` is
-    ``None``/``"mean"`` (the loss's statistic), ``"sum"`` (the statistic times the
-    number of valid samples, so the sum of ``l_i`` for the Mean loss) or ``"none"`` (the
-    per-sample ``l_i`` summed over model columns, shaped like the input's batch, zero
-    where masked); the loss can be called with keyword tensors
-    (``loss(observation=..., action=..., next_observation=...)``, which returns the
-    values of ``out_keys``).
+    Subclasses set :attr:`coefficients` and implement :meth:`_scalarize` (what the
+    trainers minimise, through :meth:`objective`; they never call ``forward``, so do not
+    override it to change the objective) and, for ``reduction="none"``/``"sum"``,
+    :meth:`_sample_weights`. The losses follow TorchRL's conventions: keys are set with
+    :meth:`set_keys`; the validity masks TorchRL writes (``("collector", "mask")``, see
+    ``loss_mask_key``) and the world model's own per-agent masks exclude samples from
+    every statistic; the coefficients are TorchRL schedulable buffers
+    (``_schedulable_buffers``, assigned in place); the loss can be called with keyword
+    tensors (``loss(observation=..., action=..., next_observation=...)``, which returns
+    the values of ``out_keys``).
+
+    ``reduction`` means what it means in TorchRL (``_reduce_loss`` with the masks read
+    from the input): ``"none"`` gives one loss per position of the batch, shaped like
+    it and 0 where masked, whose mean over the ``n`` valid positions (valid in at least
+    one column) is the ``"mean"`` loss, and ``"sum"`` is their sum (``n`` times the
+    ``"mean"`` loss). The per-sample loss is ``n * sum_m w_im l_im`` with ``w_im`` the
+    (sub)gradient weights of column ``m``'s objective (:meth:`_sample_weights`,
+    detached): ``l_i`` itself for the Mean loss, ``n`` times ``l_i`` on the arg-max
+    sample for the maximum (ties share it), the CVaR tail weights, the active branch
+    of SPMO. Their gradient is the ``"mean"`` loss's.
+
+    A subclass must list ``NLLLossBase`` before ``LossModule`` in its bases (checked
+    when the class is defined).
 
     Examples:
         >>> import torch
@@ -213,6 +284,21 @@ class NLLLossBase:
     coefficients: ClassVar[Mapping[str, Coefficient]] = {}
     #: Constant coefficients reported as metrics (e.g. Worst is alpha = 1 of IDMO).
     fixed_coefficients: ClassVar[Mapping[str, float]] = {"alpha": 0.0, "beta": 0.0}
+    #: TorchRL's declaration of the buffers a scheduler may assign (``loss.alpha = x``,
+    #: in place); set from :attr:`coefficients` for every subclass that does not set it.
+    _schedulable_buffers: ClassVar[frozenset] = frozenset()
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        mro = cls.__mro__
+        if LossModule in mro and mro.index(LossModule) < mro.index(NLLLossBase):
+            raise TypeError(
+                f"{cls.__name__}: list NLLLossBase before LossModule in the bases, e.g. "
+                f"class {cls.__name__}(NLLLossBase, LossModule)."
+            )
+        if "_schedulable_buffers" not in cls.__dict__:
+            # Read (merged over the bases) by LossModule's metaclass, which runs after this.
+            cls._schedulable_buffers = frozenset(cls.coefficients)
 
     def __init__(
         self,
@@ -233,17 +319,29 @@ class NLLLossBase:
         reduction = "mean" if reduction is None else reduction
         if reduction not in REDUCTIONS:
             raise ValueError(f"reduction must be None or one of {REDUCTIONS}, got {reduction!r}.")
+        if reduction != "mean" and not self._decomposable():
+            raise ValueError(
+                f"reduction={reduction!r} needs per-sample losses, which "
+                f"{type(self).__name__} does not define (no _sample_weights); use "
+                "reduction='mean'."
+            )
         self._bounds = {**self.coefficients, **(bounds or {})}
         values = {**{name: spec.default for name, spec in self._bounds.items()}, **(values or {})}
         values = {name: self._bounds[name].check(name, v) for name, v in values.items()}
+        values = {name: _column_values(name, v, world_model) for name, v in values.items()}
         super().__init__()
         self.world_model = world_model
         self.utopia = None if utopia is None else float(utopia)
         self.reduction = reduction
         for name, value in values.items():
-            self.register_coeff_buffer(name, value, dtype=torch.get_default_dtype())
-        metrics = [*OUTPUT_KEYS.__dict__.values(), *self.coefficients]
-        self.out_keys = list(dict.fromkeys(metrics + self._extra_out_keys()))
+            if isinstance(value, torch.Tensor) and value.numel() > 1:  # one per column
+                self.register_buffer(name, value.detach().to(torch.get_default_dtype()).clone())
+            else:
+                self.register_coeff_buffer(name, value, dtype=torch.get_default_dtype())
+        switch = OUTPUT_KEYS.spmo_mean_branch  # reported by the losses with one only
+        metrics = [k for k in OUTPUT_KEYS.__dict__.values() if k != switch]
+        metrics += [*self.coefficients, *self._extra_out_keys()]
+        self.out_keys = list(dict.fromkeys(metrics))
         self._sync_keys()
 
     # ------------------------------------------------------------------ keys
@@ -326,6 +424,9 @@ class NLLLossBase:
     ) -> torch.Tensor:
         """The objective of every column, ``[M]``, from shifted per-sample losses.
 
+        The extension point of a loss: :meth:`objective`, which the trainers and the
+        twins minimise, and ``forward`` both call it.
+
         Args:
             loss (Tensor): ``[*B, M]`` utopia-shifted losses ``l_i`` (0 where masked).
             mask (Tensor, optional): ``[*B, M]`` boolean validity.
@@ -333,6 +434,35 @@ class NLLLossBase:
                 tensors, or ``[M]`` tensors: one value per column).
         """
         raise NotImplementedError
+
+    def _sample_weights(
+        self, loss: torch.Tensor, mask: torch.Tensor | None, **coefficients
+    ) -> torch.Tensor:
+        """Per-sample weights of :meth:`_scalarize`, ``[*B, M]`` (0 where masked).
+
+        ``w_im`` such that column ``m``'s objective is ``sum_i w_im l_im``: its
+        (sub)gradient with respect to ``l_im`` (the objectives of the package are
+        positively homogeneous in ``l``). ``reduction="none"`` and ``"sum"`` need them;
+        a loss without them accepts only ``reduction="mean"``. Same arguments as
+        :meth:`_scalarize`; called without gradient.
+        """
+        raise NotImplementedError(
+            f"reduction={self.reduction!r} needs {type(self).__name__}._sample_weights."
+        )
+
+    @classmethod
+    def _decomposable(cls) -> bool:
+        """Whether the loss defines per-sample losses (``reduction="none"``/``"sum"``)."""
+        return cls._sample_weights is not NLLLossBase._sample_weights
+
+    def _per_sample(
+        self, shifted: torch.Tensor, mask: torch.Tensor | None, coefficients: Mapping
+    ) -> torch.Tensor:
+        """``reduction="none"``: ``n * sum_m w_im l_im``, shaped like the batch."""
+        with torch.no_grad():
+            weights = self._sample_weights(shifted.detach(), mask, **coefficients)
+            count = F.sample_count(shifted, mask)
+        return (weights * shifted).sum(-1) * count
 
     def _extra_out_keys(self) -> list[str]:
         """Names of the metrics :meth:`_extra_metrics` adds (part of ``out_keys``)."""
@@ -400,11 +530,11 @@ class NLLLossBase:
         """
         return None
 
-    # Name used by docs/architecture.md; identical to :meth:`objective`.
+    # An older alias of :meth:`objective` (the name the docs use), kept for its callers.
     def loss_from_nll(
         self, nll: torch.Tensor, mask: torch.Tensor | None = None, **coefficients
     ) -> torch.Tensor:
-        """Alias of :meth:`objective` (keyword coefficients)."""
+        """Alias of :meth:`objective` (keyword coefficients only)."""
         return self.objective(nll, mask, **coefficients)
 
     @staticmethod
@@ -417,24 +547,28 @@ class NLLLossBase:
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Computes the loss on a batch; ``tensordict`` is only read.
 
+        The trainers do not call it (they minimise :meth:`objective`); with the
+        default ``reduction="mean"`` its ``loss_nll`` is the same value and gradient.
+
         Returns:
-            A TensorDict with ``loss_nll`` (see ``reduction``) and detached metrics:
-            ``nll_mean`` and ``nll_worst`` (raw NLL statistics of the valid samples,
-            per-column values summed over columns), ``utopia`` (summed over columns),
-            the coefficients (``alpha``, ``beta``, ...) and ``spmo_mean_branch``
-            (fraction of columns where ``L_mean >= alpha L_worst``).
+            A TensorDict with ``loss_nll`` (see ``reduction`` in the class docstring)
+            and detached metrics: ``nll_mean`` and ``nll_worst`` (raw NLL statistics of
+            the valid samples, per-column values summed over columns), ``utopia``
+            (summed over columns), the coefficients (``alpha``, ``beta``, ...) and the
+            loss's own metrics (``spmo_mean_branch``, the fraction of columns where
+            ``L_mean >= alpha L_tail``, for the SPMO losses; ``nll_cvar`` for the CVaR
+            ones).
         """
         nll = -self.world_model.agent_log_prob(tensordict)
         mask = self.valid_mask(tensordict)
         shifted, u = F.utopia_shift(nll, mask, self.utopia)
         coefficients = self.coefficient_values()
-        if self.reduction == "none":
-            loss = shifted.sum(-1)
+        if self.reduction == "mean":
+            loss = self._scalarize(shifted, mask, **coefficients).sum(-1)
         else:
-            loss = self._scalarize(shifted, mask, **coefficients)
+            loss = self._per_sample(shifted, mask, coefficients)
             if self.reduction == "sum":
-                loss = loss * F.column_count(shifted, mask)
-            loss = loss.sum(-1)
+                loss = loss.sum()
         with torch.no_grad():  # metrics: few ops, they are on the training hot path
             mean = F.column_mean(shifted, mask)
             worst = F.column_worst(shifted, mask)
@@ -447,7 +581,6 @@ class NLLLossBase:
                 OUTPUT_KEYS.nll_worst: worst.sum() + utopia,
                 OUTPUT_KEYS.utopia: utopia,
                 **{name: self._metric(v, nll) for name, v in reported.items()},
-                OUTPUT_KEYS.spmo_mean_branch: F.spmo_mean_branch(mean, worst, reported["alpha"]),
                 **self._extra_metrics(shifted, mask, u, coefficients),
             }
         return TensorDict._new_unsafe(out, batch_size=torch.Size([]))
@@ -458,13 +591,8 @@ class NLLLossBase:
         if bounds is not None and name in bounds and buffers is not None and name in buffers:
             bounds[name].check(name, value)
             current = buffers[name]
-            value = torch.as_tensor(value).detach().to(device=current.device, dtype=current.dtype)
-            columns = self.world_model.num_columns
-            if value.numel() not in (1, columns):
-                raise ValueError(
-                    f"{name} must be a scalar or one value per model column ({columns}), got "
-                    f"a tensor of shape {tuple(value.shape)}."
-                )
+            value = _column_values(name, torch.as_tensor(value), self.world_model)
+            value = value.detach().to(device=current.device, dtype=current.dtype)
             if value.numel() == current.numel():
                 # In place, like torchrl does for floats: device/dtype and aliases stay valid.
                 with torch.no_grad():
