@@ -23,7 +23,10 @@ def _one_line_error(status, err, *needles):
             ["unknown recipe 'lunar_lander/fancy'", "lunar_lander/spmo_mo"],
         ),
         (["recipe=mars/mean"], ["unknown recipe 'mars/mean'"]),
-        (["meta_objective=median"], ["unknown meta_objective 'median'", "open_loop, weighted"]),
+        (
+            ["meta_objective=median"],
+            ["unknown meta_objective 'median'", "open_loop, open_loop_error, weighted"],
+        ),
         (
             ["train.epoch=3"],
             ["Could not override 'train.epoch'", "Key 'epoch' not in 'TrainConfig'"],

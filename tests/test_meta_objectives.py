@@ -13,6 +13,7 @@ from torchrl_bv.meta import (
     SHIFTS,
     ColumnMetaObjective,
     MetaObjective,
+    OpenLoopError,
     OpenLoopNLL,
     WeightedMeanWorst,
     nll_statistics,
@@ -30,6 +31,8 @@ class _Keys:
 
 class LinearGaussian(nn.Module):
     """Known dynamics s' ~ N(A s + B a, sigma^2 I), implementing the world-model contract."""
+
+    num_columns = 1
 
     def __init__(self, a, b, sigma):
         super().__init__()
@@ -373,3 +376,169 @@ def test_test_split_horizons_count_steps_ahead_on_the_raw_nll():
     expected = OpenLoopNLL(horizon=12, shift="none").column_nll(model, data[15:].unsqueeze(0))
     assert res["open_loop_nll_h12"] == pytest.approx(float(expected.mean()), rel=1e-5)
     assert res["open_loop_nll_h13"] is None
+
+
+# ---------------------------------------------------------------- OpenLoopError
+def _diagonal_system():
+    # mean s' = diag(0.5, 1) s + (a, 0): the rollouts below are computed by hand
+    return LinearGaussian(torch.diag(torch.tensor([0.5, 1.0])), torch.tensor([[1.0], [0.0]]), 0.3)
+
+
+def _hand_windows():
+    # window 0: s0 = (2, 1), a = 1, 0, 2 -> mean states (2, 1), (1, 1), (2.5, 1);
+    #           recorded s1 = (2, 2), s2 = (0, 1), s3 = (3, 1)
+    # window 1: s0 = (0, 0), a = 0, 0, 0 -> mean states 0; recorded s1 = (1, 0), s3 = (0, 2)
+    nxt = torch.tensor([[[2.0, 2.0], [0.0, 1.0], [3.0, 1.0]], [[1.0, 0.0], [5.0, 5.0], [0.0, 2.0]]])
+    obs = torch.cat([torch.tensor([[[2.0, 1.0]], [[0.0, 0.0]]]), nxt[:, :-1]], 1)
+    action = torch.tensor([[[1.0], [0.0], [2.0]], [[0.0], [0.0], [0.0]]])
+    return TensorDict(
+        observation=obs,
+        action=action,
+        next=TensorDict(observation=nxt, batch_size=[2, 3]),
+        batch_size=[2, 3],
+    )
+
+
+@pytest.mark.parametrize("batch_size", [1, 4096])
+def test_open_loop_error_against_hand_computed_values(batch_size):
+    model, windows = _diagonal_system(), _hand_windows()
+    # H = 1: window 0 ((2-2)^2 + (1-2)^2) / 2 = 0.5; window 1 ((0-1)^2 + 0) / 2 = 0.5
+    h1 = OpenLoopError(horizon=1, batch_size=batch_size)
+    torch.testing.assert_close(h1.column_values(model, windows), torch.tensor([0.5]))
+    assert h1(model, windows) == pytest.approx(0.5)
+    # H = 3: window 0 ((2.5-3)^2 + 0) / 2 = 0.125; window 1 (0 + (0-2)^2) / 2 = 2
+    h3 = OpenLoopError(horizon=3, batch_size=batch_size)
+    torch.testing.assert_close(h3.column_error(model, windows), torch.tensor([[0.125], [2.0]]))
+    assert h3(model, windows) == pytest.approx((0.125 + 2.0) / 2)
+    # H = 2 scores s2 after two mean steps: ((1-0)^2 + 0) / 2, ((0-5)^2 + (0-5)^2) / 2
+    assert OpenLoopError(horizon=2)(model, windows) == pytest.approx((0.5 + 25.0) / 2)
+
+
+class _LinearGroup(nn.Module):
+    """``A`` agents with known mean dynamics s' = s + a (per agent), masks from the data."""
+
+    def __init__(self, agents):
+        super().__init__()
+        self.num_columns = agents
+        self.tensor_keys = _Keys()
+
+    def get_dist(self, td):
+        loc = td["observation"] + td["action"]
+        return Independent(Normal(loc, torch.ones_like(loc)), 1)
+
+    def agent_log_prob(self, td):
+        return self.get_dist(td).log_prob(td["next", "observation"])
+
+    def agent_mask(self, td):
+        return td.get("mask", None)
+
+    def submodels(self):
+        return [self]
+
+
+def test_open_loop_error_per_agent_with_masks_at_the_scored_step():
+    # K = 3 windows of H = 2 steps, 2 agents with 1-D states, actions 1 each step:
+    # the mean state after 2 steps is s0 + 2, the error (s0 + 2 - s2)^2.
+    s0 = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]).unsqueeze(-1)  # [K, A, 1]
+    s2 = torch.tensor([[3.0, 2.0], [3.0, 1.0], [4.0, float("nan")]]).unsqueeze(-1)
+    # errors: agent 0: 1, 0, 0; agent 1: 0, 4, NaN (padded slot)
+    mask = torch.ones(3, 2, 2, dtype=torch.bool)
+    mask[2, 1, 1] = False  # agent 1 padded at the scored step of window 2
+    mask[1, 0, 0] = False  # invalid at the start only: still scored (the mask of step H-1)
+    windows = TensorDict(
+        observation=torch.stack([s0, s0 + 1], 1),
+        action=torch.ones(3, 2, 2, 1),
+        mask=mask,
+        next=TensorDict(observation=torch.stack([s0 + 1, s2], 1), batch_size=[3, 2]),
+        batch_size=[3, 2],
+    )
+    objective = OpenLoopError(horizon=2, batch_size=2)
+    torch.testing.assert_close(
+        objective.column_values(_LinearGroup(2), windows), torch.tensor([1 / 3, 2.0])
+    )
+    assert objective(_LinearGroup(2), windows) == pytest.approx((1 / 3 + 2.0) / 2)
+    windows["mask"][:, 1, 1] = False  # agent 1 has no valid window: NaN, left out of the mean
+    values = objective.column_values(_LinearGroup(2), windows)
+    assert math.isnan(values[1]) and values[0] == pytest.approx(1 / 3)
+    assert objective(_LinearGroup(2), windows) == pytest.approx(1 / 3)
+    assert isinstance(objective, ColumnMetaObjective)
+
+
+@torch.no_grad()
+def test_open_loop_error_rolls_every_group_with_its_own_model():
+    torch.manual_seed(0)
+    groups = {
+        "adversary": GaussianWorldModel(
+            4, 5, group="adversary", n_agents=2, discrete_actions=True, hidden_sizes=(8,)
+        ),
+        "agent": GaussianWorldModel(
+            3, 5, group="agent", n_agents=1, discrete_actions=True, hidden_sizes=(8,)
+        ),
+    }
+    model = MultiGroupWorldModel(groups)
+    k, length, g = 4, 3, torch.Generator().manual_seed(0)
+
+    def group(agents, dim, *, actions=True):
+        entries = {"observation": torch.randn(k, length, agents, dim, generator=g)}
+        if actions:
+            entries["action"] = torch.randint(5, (k, length, agents), generator=g)
+        return TensorDict(entries, batch_size=[k, length])
+
+    windows = TensorDict(adversary=group(2, 4), agent=group(1, 3), batch_size=[k, length])
+    windows["next"] = TensorDict(
+        adversary=group(2, 4, actions=False),
+        agent=group(1, 3, actions=False),
+        batch_size=[k, length],
+    )
+    columns = []
+    for name, sub in groups.items():
+        s = windows[name, "observation"][:, 0]
+        for j in range(3):
+            s, _ = sub.predict(s, windows[name, "action"][:, j])
+        columns.append((s - windows["next", name, "observation"][:, 2]).square().mean(-1))
+    error = torch.cat(columns, -1)  # [K, 3 agents]
+    objective = OpenLoopError(horizon=3)
+    torch.testing.assert_close(objective.column_error(model, windows), error)
+    torch.testing.assert_close(objective.column_values(model, windows), error.mean(0))
+    assert objective(model, windows) == pytest.approx(float(error.mean(0).mean()), rel=1e-6)
+
+
+@torch.no_grad()
+def test_open_loop_error_scores_the_windows_of_open_loop_nll_deterministically():
+    data = example_transitions(num_episodes=3, episode_length=20, seed=2)
+    model = GaussianWorldModel(8, 2, hidden_sizes=(8,)).fit_normalizer(data)
+    error = OpenLoopError(horizon=4, num_sequences=6, seed=3)
+    nll = OpenLoopNLL(horizon=4, num_sequences=6, seed=3)
+    windows = error.windows(data)
+    assert windows.batch_size == (6, 4)
+    for key in ("episode", "step"):
+        assert torch.equal(windows[key], nll.windows(data)[key])
+        assert torch.equal(
+            windows[key], sample_windows(data, horizon=4, num_windows=6, seed=3)[key]
+        )
+    assert error.windows(data) is windows  # cached for the data object
+    value = error(model, data)
+    assert value == error(model, data) == OpenLoopError(4, num_sequences=6, seed=3)(model, data)
+    assert value == pytest.approx(error(model, windows))
+    other = OpenLoopError(horizon=4, num_sequences=6, seed=4)
+    assert not torch.equal(other.windows(data)["step"], windows["step"])
+    # every distinct window when num_sequences is None
+    assert OpenLoopError(horizon=4).windows(data).shape[0] == 3 * (20 - 4 + 1)
+
+
+def test_open_loop_error_refuses_bad_arguments_and_inputs():
+    model = _diagonal_system()
+    for bad in (-1, 0, True, 1.0):
+        with pytest.raises(ValueError, match="horizon must be an int >= 1"):
+            OpenLoopError(horizon=bad)
+    with pytest.raises(ValueError, match="num_sequences"):
+        OpenLoopError(num_sequences=0)
+    with pytest.raises(ValueError, match="batch_size"):
+        OpenLoopError(batch_size=0)
+    with pytest.raises(TypeError):
+        OpenLoopError(shift="none")  # no utopia shift: 0 is a perfect prediction
+    with pytest.raises(ValueError, match="at least horizon = 4 transitions"):
+        OpenLoopError(horizon=4)(model, _hand_windows())
+    with pytest.raises(ValueError, match="empty"):
+        OpenLoopError(horizon=1).column_values(model, _hand_windows()[:0])
+    assert repr(OpenLoopError(3, num_sequences=8)) == "OpenLoopError(horizon=3, num_sequences=8)"

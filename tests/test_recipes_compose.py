@@ -104,6 +104,15 @@ def test_meta_objective_group(compose_train):
         assert build("meta_objective", cfg.meta_objective).shift == "none"
 
 
+def test_open_loop_error_recipe_builds_as_meta_objective_and_tracked_objective(compose_train):
+    cfg = compose_train("meta_objective=open_loop_error", "meta_objective.horizon=3")
+    mo = build("meta_objective", cfg.meta_objective)
+    assert repr(mo) == "OpenLoopError(horizon=3, num_sequences=256)"
+    tracked = "+val_objectives.err={_target_:torchrl_bv.meta.OpenLoopError,horizon:2}"
+    node = compose_train(tracked).val_objectives.err
+    assert build("val_objectives.err", node).horizon == 2
+
+
 def test_reference_study_grids(compose_train):
     from hydra.core.override_parser.overrides_parser import OverridesParser
 

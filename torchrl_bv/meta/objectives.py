@@ -1,18 +1,20 @@
 """Meta-objectives: scalars computed from a trained world model on validation data.
 
 A meta-objective is any callable ``(world_model, validation_data) -> float``; the twin
-scheme never differentiates it. The two provided here are those of the reference
+scheme never differentiates it. Two of those provided here are those of the reference
 experiments, the paper's eq. 17 (:class:`WeightedMeanWorst`) and eq. 18
-(:class:`OpenLoopNLL`), computed under :func:`torch.no_grad` and in batches.
+(:class:`OpenLoopNLL`); the third, :class:`OpenLoopError`, is the error of the open-loop
+mean prediction that mean-propagating model-predictive control plans with. All are
+computed under :func:`torch.no_grad` and in batches.
 
-Both are built, as in the paper, from *utopia-shifted* losses ``l_i = NLL_i - u`` where
-``u = min_j NLL_j`` is the best NLL over the scored set (the whole validation set for
-eq. 17, the ``K`` scored windows for eq. 18), per model column (agent). This is the
-default (``shift="utopia"``); ``shift="none"`` scores the raw NLL instead. The two forms
-differ per model by ``u``, which is not the same for two models, so they can disagree on
-which of two models is better (see :class:`WeightedMeanWorst`).
+Eq. 17 and eq. 18 are built, as in the paper, from *utopia-shifted* losses
+``l_i = NLL_i - u`` where ``u = min_j NLL_j`` is the best NLL over the scored set (the
+whole validation set for eq. 17, the ``K`` scored windows for eq. 18), per model column
+(agent). This is the default (``shift="utopia"``); ``shift="none"`` scores the raw NLL
+instead. The two forms differ per model by ``u``, which is not the same for two models, so
+they can disagree on which of two models is better (see :class:`WeightedMeanWorst`).
 
-Both also offer :meth:`~WeightedMeanWorst.column_values`, one value per model column
+All three also offer :meth:`~WeightedMeanWorst.column_values`, one value per model column
 (agent), for meta-optimisers that make one decision per agent; calling the objective
 averages these values over the columns that have a valid sample.
 """
@@ -20,11 +22,12 @@ averages these values over the columns that have a valid sample.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torch import nn
 
 from torchrl_bv.objectives import functional as F
@@ -34,6 +37,7 @@ __all__ = [
     "SHIFTS",
     "ColumnMetaObjective",
     "MetaObjective",
+    "OpenLoopError",
     "OpenLoopNLL",
     "WeightedMeanWorst",
     "nll_statistics",
@@ -248,7 +252,136 @@ class WeightedMeanWorst:
         return f"{type(self).__name__}(w={self.w}, shift={self.shift!r})"
 
 
-class OpenLoopNLL:
+class _OpenLoopWindows:
+    """Validation windows and the open-loop mean rollout shared by the open-loop objectives.
+
+    Holds the options every open-loop objective has (``horizon``, ``num_sequences``,
+    ``seed``, ``batch_size``, ``window_sampler``), cuts flat data into windows once per data
+    object (:meth:`windows`), rolls the mean prediction forward with the recorded actions
+    (:meth:`_mean_states`) and reduces per-window, per-column scores over the windows in
+    chunks (:meth:`_chunk_scores`). A subclass says what a window scores.
+    """
+
+    def __init__(
+        self,
+        horizon: int,
+        *,
+        num_sequences: int | None,
+        seed: int,
+        batch_size: int,
+        window_sampler: Callable[..., TensorDictBase] | None,
+    ) -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
+        if num_sequences is not None and (
+            isinstance(num_sequences, bool)
+            or not isinstance(num_sequences, int)
+            or num_sequences < 1
+        ):
+            raise ValueError(f"num_sequences must be None or a positive int, got {num_sequences!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f"seed must be an int, got {seed!r}")
+        self.horizon = horizon
+        self.num_sequences = num_sequences
+        self.seed = seed
+        self.batch_size = _check_batch_size(batch_size)
+        self.window_sampler = window_sampler
+        self._cache: tuple[TensorDictBase, TensorDictBase] | None = None
+
+    def windows(self, data: TensorDictBase) -> TensorDictBase:
+        """The ``[K, L]`` windows scored for ``data`` (``data`` itself if already windows)."""
+        if data.batch_dims == 2:
+            if data.shape[1] < self.horizon:
+                raise ValueError(
+                    f"windows must hold at least horizon = {self.horizon} transitions, "
+                    f"got batch size {tuple(data.shape)}"
+                )
+            return data
+        if data.batch_dims != 1:
+            raise ValueError(
+                "data must be transitions [N] or windows [K, L], got batch size "
+                f"{tuple(data.shape)}"
+            )
+        if self._cache is not None and self._cache[0] is data:
+            return self._cache[1]
+        sampler = self.window_sampler
+        kwargs: dict[str, int] = {"horizon": self.horizon, "seed": self.seed}
+        if self.num_sequences is not None:
+            kwargs["num_windows"] = self.num_sequences
+        if sampler is None:
+            from torchrl_bv.data import sample_windows as sampler
+            from torchrl_bv.data import window_starts
+
+            # Every distinct window when K is None or exceeds what the data holds (the
+            # sampler itself reports data without any window).
+            available = int(window_starts(data, horizon=self.horizon).numel())
+            kwargs["num_windows"] = max(1, min(kwargs.get("num_windows", available), available))
+        windows = sampler(data, **kwargs)
+        self._cache = (data, windows)
+        return windows
+
+    @staticmethod
+    def _mean_states(
+        world_model: nn.Module, windows: TensorDictBase, steps: int
+    ) -> tuple[list, list[NestedKey], list[torch.Tensor]]:
+        """``(groups, observation keys, states)`` after ``steps`` open-loop mean steps.
+
+        From the recorded state at each window's start, every group's model rolls its own
+        observation forward with the mean of its prediction and the recorded actions;
+        ``steps = 0`` returns the recorded start states.
+        """
+        submodels = world_model.submodels()
+        obs_keys = [m.tensor_keys.observation for m in submodels]
+        state = [windows[:, 0].get(key) for key in obs_keys]
+        for j in range(steps):
+            step = windows[:, j].copy()
+            for i, (model, key) in enumerate(zip(submodels, obs_keys)):
+                step.set(key, state[i])
+                state[i] = model.get_dist(step).mean
+        return submodels, obs_keys, state
+
+    def _window_scores(self, world_model: nn.Module, windows: TensorDictBase) -> torch.Tensor:
+        """The score ``[K, M]`` of every window and model column (masks not applied)."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def _chunk_scores(
+        self, world_model: nn.Module, data: TensorDictBase
+    ) -> Iterator[tuple[torch.Tensor, torch.Tensor | None]]:
+        """``(scores [k, M], mask [k, M] or None)`` of the windows of ``data``, in chunks.
+
+        The mask is the model's validity at the scored step (the window's transition
+        ``horizon - 1``, whose next observation is the scored state).
+        """
+        windows = self.windows(data)
+        if windows.batch_size.numel() == 0:
+            raise ValueError("data must hold at least one window, got an empty TensorDict")
+        for chunk in windows.split(self.batch_size):
+            yield (
+                self._window_scores(world_model, chunk),
+                valid_mask(world_model, chunk[:, self.horizon - 1]),
+            )
+
+    def _columns(
+        self, world_model: nn.Module, data: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
+        """One value per model column (agent), ``[M]``; NaN for a column without windows.
+
+        Args:
+            world_model: a ``GaussianWorldModel`` or ``MultiGroupWorldModel``.
+            data: validation transitions ``[N]`` or windows ``[K, L]``.
+        """
+        return self._columns(world_model, data)[0]
+
+    def __call__(self, world_model: nn.Module, data: TensorDictBase) -> float:
+        """Mean open-loop value over the windows of ``data`` and the columns (lower is better)."""
+        return _mean_over_valid(*self._columns(world_model, data))
+
+
+class OpenLoopNLL(_OpenLoopWindows):
     """Eq. 18: NLL of the state ``horizon`` steps ahead after an open-loop mean rollout.
 
     **Horizon convention: ``horizon=H`` scores the prediction ``H`` steps ahead**, so
@@ -320,55 +453,14 @@ class OpenLoopNLL:
         batch_size: int = 4096,
         window_sampler: Callable[..., TensorDictBase] | None = None,
     ) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
-        if num_sequences is not None and (
-            isinstance(num_sequences, bool)
-            or not isinstance(num_sequences, int)
-            or num_sequences < 1
-        ):
-            raise ValueError(f"num_sequences must be None or a positive int, got {num_sequences!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise ValueError(f"seed must be an int, got {seed!r}")
-        self.horizon = horizon
+        super().__init__(
+            horizon,
+            num_sequences=num_sequences,
+            seed=seed,
+            batch_size=batch_size,
+            window_sampler=window_sampler,
+        )
         self.shift = _check_shift(shift)
-        self.num_sequences = num_sequences
-        self.seed = seed
-        self.batch_size = _check_batch_size(batch_size)
-        self.window_sampler = window_sampler
-        self._cache: tuple[TensorDictBase, TensorDictBase] | None = None
-
-    def windows(self, data: TensorDictBase) -> TensorDictBase:
-        """The ``[K, L]`` windows scored for ``data`` (``data`` itself if already windows)."""
-        if data.batch_dims == 2:
-            if data.shape[1] < self.horizon:
-                raise ValueError(
-                    f"windows must hold at least horizon = {self.horizon} transitions, "
-                    f"got batch size {tuple(data.shape)}"
-                )
-            return data
-        if data.batch_dims != 1:
-            raise ValueError(
-                "data must be transitions [N] or windows [K, L], got batch size "
-                f"{tuple(data.shape)}"
-            )
-        if self._cache is not None and self._cache[0] is data:
-            return self._cache[1]
-        sampler = self.window_sampler
-        kwargs: dict[str, int] = {"horizon": self.horizon, "seed": self.seed}
-        if self.num_sequences is not None:
-            kwargs["num_windows"] = self.num_sequences
-        if sampler is None:
-            from torchrl_bv.data import sample_windows as sampler
-            from torchrl_bv.data import window_starts
-
-            # Every distinct window when K is None or exceeds what the data holds (the
-            # sampler itself reports data without any window).
-            available = int(window_starts(data, horizon=self.horizon).numel())
-            kwargs["num_windows"] = max(1, min(kwargs.get("num_windows", available), available))
-        windows = sampler(data, **kwargs)
-        self._cache = (data, windows)
-        return windows
 
     @torch.no_grad()
     def column_nll(self, world_model: nn.Module, windows: TensorDictBase) -> torch.Tensor:
@@ -378,30 +470,21 @@ class OpenLoopNLL:
             world_model: a ``GaussianWorldModel`` or ``MultiGroupWorldModel``.
             windows: ``[K, L]`` windows with ``L >= horizon``.
         """
-        submodels = world_model.submodels()
-        obs_keys = [m.tensor_keys.observation for m in submodels]
-        state = [windows[:, 0].get(key) for key in obs_keys]
-        for j in range(self.horizon - 1):
-            step = windows[:, j].copy()
-            for i, (model, key) in enumerate(zip(submodels, obs_keys)):
-                step.set(key, state[i])
-                state[i] = model.get_dist(step).mean
+        _, obs_keys, state = self._mean_states(world_model, windows, self.horizon - 1)
         last = windows[:, self.horizon - 1].copy()
         for key, value in zip(obs_keys, state):
             last.set(key, value)
         return -world_model.agent_log_prob(last)
 
+    def _window_scores(self, world_model: nn.Module, windows: TensorDictBase) -> torch.Tensor:
+        return self.column_nll(world_model, windows)
+
     @torch.no_grad()
     def _columns(
         self, world_model: nn.Module, data: TensorDictBase
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        windows = self.windows(data)
-        if windows.batch_size.numel() == 0:
-            raise ValueError("data must hold at least one window, got an empty TensorDict")
         total = count = best = None
-        for chunk in windows.split(self.batch_size):
-            nll = self.column_nll(world_model, chunk)
-            mask = valid_mask(world_model, chunk[:, self.horizon - 1])
+        for nll, mask in self._chunk_scores(world_model, data):
             chunk_total, chunk_count = F.column_sum(nll, mask), F.column_count(nll, mask)
             chunk_best = F.column_best(nll, mask, empty=math.inf)
             if total is None:
@@ -416,21 +499,120 @@ class OpenLoopNLL:
             value = value - best
         return torch.where(count > 0, value, torch.full_like(value, torch.nan)), count
 
-    def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
-        """One value per model column (agent), ``[M]``; NaN for a column without windows.
-
-        Args:
-            world_model: a ``GaussianWorldModel`` or ``MultiGroupWorldModel``.
-            data: validation transitions ``[N]`` or windows ``[K, L]``.
-        """
-        return self._columns(world_model, data)[0]
-
-    def __call__(self, world_model: nn.Module, data: TensorDictBase) -> float:
-        """Mean open-loop value over the windows of ``data`` and the columns (lower is better)."""
-        return _mean_over_valid(*self._columns(world_model, data))
-
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(horizon={self.horizon}, shift={self.shift!r}, "
             f"num_sequences={self.num_sequences})"
         )
+
+
+class OpenLoopError(_OpenLoopWindows):
+    """Mean squared error of the open-loop mean prediction ``horizon`` steps ahead.
+
+    The quantity mean-propagating model-predictive control relies on: for each validation
+    window starting at ``t_k``, the model's *mean* prediction is rolled forward ``H`` steps
+    from the recorded state ``s_{t_k}`` with the recorded actions, and scored against the
+    recorded state ``H`` steps ahead,
+
+    ``E_k = (1 / D) * || s_hat_{t_k+H} - s_{t_k+H} ||^2``  (``s_hat_{t_k} = s_{t_k}``),
+
+    the mean over the ``D`` state dimensions of the squared error, **in raw state space**
+    (the units of the data; a dimension with a larger range weighs more). The value is
+    ``mean_k E_k``, lower is better. Unlike :class:`OpenLoopNLL` it ignores the predicted
+    variance, so it does not reward a model for knowing its own uncertainty, only for a
+    good mean; and it has no utopia shift (0 is a perfect prediction for every model).
+    ``H = 1`` is the one-step mean squared error.
+
+    Windows, their sampling (``num_sequences``, ``seed``, ``window_sampler``, the cache per
+    data object) and the columns are those of :class:`OpenLoopNLL`: for a multi-group
+    model every group's model rolls its own agents' observations forward; each column
+    (agent) has its own error (``D`` is its group's observation size) over the windows
+    where it is valid at the scored step (:meth:`column_values`), and ``__call__``
+    averages the columns that have a valid window.
+
+    Args:
+        horizon: number ``H >= 1`` of open-loop mean steps before the scored state.
+
+    Keyword Args:
+        num_sequences: number ``K`` of windows drawn from flat data (``None``, or more
+            than the data holds: every distinct window). Ignored when windows are passed.
+        seed: seed of the window draw.
+        batch_size: windows rolled out at once. Defaults to ``4096``.
+        window_sampler: ``(data, *, horizon, num_windows, seed) -> TensorDict[K, H]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> model = GaussianWorldModel(2, 1, hidden_sizes=(8,))
+        >>> windows = TensorDict(observation=torch.randn(5, 3, 2), action=torch.randn(5, 3, 1),
+        ...                      next=TensorDict(observation=torch.randn(5, 3, 2),
+        ...                                      batch_size=[5, 3]), batch_size=[5, 3])
+        >>> objective = OpenLoopError(horizon=3)  # 3 mean steps, scored on s_{t+3}
+        >>> isinstance(objective(model, windows), float)
+        True
+
+        With ``H = 1`` a window's error is that of the model's one-step mean:
+
+        >>> loc, _ = model.predict(windows["observation"][:, 0], windows["action"][:, 0])
+        >>> error = (loc - windows["next", "observation"][:, 0]).square().mean(-1)  # [K]
+        >>> torch.allclose(OpenLoopError(horizon=1).column_values(model, windows), error.mean())
+        True
+    """
+
+    def __init__(
+        self,
+        horizon: int = 1,
+        *,
+        num_sequences: int | None = None,
+        seed: int = 0,
+        batch_size: int = 4096,
+        window_sampler: Callable[..., TensorDictBase] | None = None,
+    ) -> None:
+        super().__init__(
+            horizon,
+            num_sequences=num_sequences,
+            seed=seed,
+            batch_size=batch_size,
+            window_sampler=window_sampler,
+        )
+
+    @torch.no_grad()
+    def column_error(self, world_model: nn.Module, windows: TensorDictBase) -> torch.Tensor:
+        """Open-loop squared error per window and model column, ``[K, M]`` (masks not applied).
+
+        Args:
+            world_model: a ``GaussianWorldModel`` or ``MultiGroupWorldModel``.
+            windows: ``[K, L]`` windows with ``L >= horizon``.
+        """
+        submodels, _, state = self._mean_states(world_model, windows, self.horizon)
+        scored = windows[:, self.horizon - 1]
+        batch = scored.batch_size
+        columns = []
+        for model, prediction in zip(submodels, state):
+            target = scored.get(model.tensor_keys.next_observation)
+            error = (prediction - target).square()
+            columns.append(error.reshape(*batch, model.num_columns, -1).mean(-1))
+        return torch.cat(columns, -1)
+
+    def _window_scores(self, world_model: nn.Module, windows: TensorDictBase) -> torch.Tensor:
+        return self.column_error(world_model, windows)
+
+    @torch.no_grad()
+    def _columns(
+        self, world_model: nn.Module, data: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        total = count = None
+        for error, mask in self._chunk_scores(world_model, data):
+            chunk_total, chunk_count = F.column_sum(error, mask), F.column_count(error, mask)
+            if total is None:
+                total, count = chunk_total, chunk_count
+            else:
+                total, count = total + chunk_total, count + chunk_count
+        if total is None:
+            raise ValueError("data must hold at least one window, got an empty TensorDict")
+        value = total / count.clamp_min(1)
+        return torch.where(count > 0, value, torch.full_like(value, torch.nan)), count
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(horizon={self.horizon}, num_sequences={self.num_sequences})"
