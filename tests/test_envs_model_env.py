@@ -97,14 +97,22 @@ def test_discrete_group_plays_the_argmax_of_flat_scores():
     torch.testing.assert_close(out["reward"], PursuitReward()(transition))
 
 
-def test_one_batched_model_call_per_imagined_step():
-    """CEM: iterations x horizon network calls per real step, each on the whole population."""
+@pytest.mark.parametrize("particles", [1, 3])
+def test_one_batched_model_call_per_imagined_step(particles):
+    """CEM: iterations x horizon network calls per real step, each on the whole population
+    (times the particles: population x particles trajectories in one call)."""
     model = _lander_model()
     env = ModelEnv(model, LunarLanderReward(), LunarLanderTermination(), action_bounds=(-1, 1))
     horizon, population, iterations = 6, 32, 3
-    policy = MPCPolicy(
-        make_planner(env, horizon=horizon, population=population, iterations=iterations, elites=4)
+    planner = make_planner(
+        env,
+        horizon=horizon,
+        population=population,
+        iterations=iterations,
+        elites=4,
+        particles=particles,
     )
+    policy = MPCPolicy(planner)
     batches = []
     handle = model.net.register_forward_pre_hook(lambda m, args: batches.append(args[0].shape))
     try:
@@ -113,8 +121,11 @@ def test_one_batched_model_call_per_imagined_step():
         handle.remove()
     assert out["action"].shape == (2,) and out["action"].abs().max() <= 1
     assert len(batches) == iterations * horizon
-    assert all(shape[:-1] == (population,) for shape in batches)
+    batch = (population,) if particles == 1 else (population, particles)
+    assert all(shape[:-1] == batch for shape in batches)
     assert policy.planning_calls == 1 and policy.planning_seconds > 0
+    assert policy.env.model_calls == iterations * horizon
+    assert policy.env.model_samples == iterations * horizon * population * particles
 
 
 def test_refusals_and_resets():

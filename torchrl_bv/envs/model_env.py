@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -13,7 +13,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-__all__ = ["ModelEnv", "RewardFn", "TerminationFn"]
+__all__ = ["ModelEnv", "RewardFn", "TerminationFn", "check_particles", "lower_tail_weights"]
 
 #: ``reward(transition) -> Tensor[*B, 1]``: ``transition`` holds the current observation,
 #: the action and the predicted ``("next", observation)`` under the world model's keys
@@ -72,6 +72,15 @@ class ModelEnv(ModelBasedEnvBase):
     their whole population with one model call per step. :attr:`model_calls` counts the
     imagined steps (one model call each) and :attr:`model_samples` the transitions predicted.
 
+    **Particles (PETS).** With ``particles=P > 1``, :meth:`rollout` (what the planners
+    call) imagines ``P`` sampled trajectories per batch entry (candidate) in one batch of
+    ``[*B, P]`` (one model call per step, ``P`` times the samples), every particle playing
+    the candidate's actions and stepping with a sample of the predicted Gaussian, and
+    returns one trajectory per candidate whose reward sums to the particles' mean return,
+    or with ``risk_q=q < 1`` to the mean of its worst ``q``-fraction (the CVaR of the
+    return, :func:`lower_tail_weights`), so the unmodified planners rank candidates by it.
+    ``particles=1`` (the default) is the plain environment.
+
     The model must have one agent group (a :class:`~torchrl_bv.modules.GaussianWorldModel`,
     or any :class:`~torchrl_bv.modules.ProbabilisticWorldModel` with one group); plan for one
     group of a :class:`~torchrl_bv.modules.MultiGroupWorldModel` by passing that group's
@@ -104,6 +113,11 @@ class ModelEnv(ModelBasedEnvBase):
             draws from when it is not given the start observation.
         batch_size (torch.Size, optional): the environment's batch size (``reset`` without a
             TensorDict returns that many start states). Defaults to ``[]``.
+        particles (int): sampled trajectories per candidate in :meth:`rollout`, ``>= 1``;
+            above 1 every imagined step samples, whatever ``sample`` says. Defaults to ``1``.
+        risk_q (float): with ``particles > 1``, a candidate's return is the mean of its
+            particles' worst ``risk_q``-fraction, in ``(0, 1]``; ``1`` (the default) is the
+            particles' mean. No effect with one particle.
 
     Examples:
         >>> import torch
@@ -119,6 +133,18 @@ class ModelEnv(ModelBasedEnvBase):
         >>> obs, action = rollout["observation"][:, 0], rollout["action"][:, 0]
         >>> torch.equal(rollout["next", "observation"][:, 0], model.predict(obs, action)[0])
         True
+
+        Ten particles per trajectory, scored by the mean of the worst 20% of their returns:
+
+        >>> risky = ModelEnv(model, env.reward_fn, action_bounds=(-1.0, 1.0), particles=10,
+        ...                  risk_q=0.2)
+        >>> rollout = risky.rollout(4, tensordict=risky.reset(start), auto_reset=False)
+        >>> rollout["next", "reward"].shape, rollout["particles"].batch_size  # [K, T], [K, T, P]
+        (torch.Size([5, 4, 1]), torch.Size([5, 4, 10]))
+        >>> returns = rollout["particles", "next", "reward"].sum(1)  # [K, P, 1]
+        >>> worst_two = returns.squeeze(-1).sort(-1).values[:, :2].mean(-1)
+        >>> torch.allclose(rollout["next", "reward"].sum((1, 2)), worst_two)
+        True
     """
 
     @dataclass
@@ -132,12 +158,15 @@ class ModelEnv(ModelBasedEnvBase):
             terminated (NestedKey): the termination flag. Defaults to ``"terminated"``.
             done (NestedKey): done (= terminated: an imagined episode is never truncated).
                 Defaults to ``"done"``.
+            particles (NestedKey): in a particle :meth:`ModelEnv.rollout`, the particles'
+                own transitions, ``[*B, T, P]``. Defaults to ``"particles"``.
         """
 
         action: NestedKey = "action"
         reward: NestedKey = "reward"
         terminated: NestedKey = "terminated"
         done: NestedKey = "done"
+        particles: NestedKey = "particles"
 
     def __init__(
         self,
@@ -151,6 +180,8 @@ class ModelEnv(ModelBasedEnvBase):
         action_shape: tuple[int, ...] | None = None,
         start_states: TensorDictBase | None = None,
         batch_size: torch.Size | None = None,
+        particles: int = 1,
+        risk_q: float = 1.0,
     ) -> None:
         submodels = getattr(world_model, "submodels", None)
         groups = list(submodels()) if callable(submodels) else []
@@ -169,6 +200,7 @@ class ModelEnv(ModelBasedEnvBase):
             )
         if not isinstance(sample, bool):
             raise ValueError(f"sample must be a bool, got {sample!r}.")
+        check_particles(particles, risk_q)
         group = groups[0]
         discrete = bool(getattr(group, "discrete_actions", False))
         if action_bounds is not None:
@@ -202,6 +234,8 @@ class ModelEnv(ModelBasedEnvBase):
         self.observation_shape = observation_shape
         self.model_action_shape = model_action_shape
         self.start_states = start_states
+        self.particles = particles
+        self.risk_q = float(risk_q)
         self.model_calls = 0  # imagined steps taken (one model call each), for cost accounting
         self.model_samples = 0  # transitions predicted by those calls
         self.world_model = _ImaginedStep(self)
@@ -285,7 +319,7 @@ class ModelEnv(ModelBasedEnvBase):
 
     @torch.no_grad()
     def predict(self, transition: TensorDictBase) -> torch.Tensor:
-        """The next observation: the predicted mean, or a sample with ``sample=True``.
+        """The next observation: the predicted mean, or a sample (:attr:`samples`).
 
         Uses the model's ``predict(observation, action) -> (loc, scale)`` when it has one
         (:class:`~torchrl_bv.modules.GaussianWorldModel`), else its ``get_dist``.
@@ -295,9 +329,14 @@ class ModelEnv(ModelBasedEnvBase):
         if hasattr(group, "predict"):
             obs, action = transition.get(keys.observation), transition.get(keys.action)
             loc, scale = group.predict(obs, action)
-            return loc + scale * torch.randn_like(loc) if self.sample else loc
+            return loc + scale * torch.randn_like(loc) if self.samples else loc
         dist = group.get_dist(transition)
-        return dist.sample() if self.sample else dist.mean
+        return dist.sample() if self.samples else dist.mean
+
+    @property
+    def samples(self) -> bool:
+        """Whether an imagined step samples: ``sample=True``, or more than one particle."""
+        return self.sample or self.particles > 1
 
     def transition(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The imagined transition from ``tensordict`` (observation and ``"action"``).
@@ -317,6 +356,109 @@ class ModelEnv(ModelBasedEnvBase):
         )
         transition.set(("next", obs_key), self.predict(transition))
         return transition
+
+    # ------------------------------------------------------------ particles
+    def with_particles(self, particles: int, risk_q: float = 1.0) -> ModelEnv:
+        """A new environment like this one (model, functions, options, keys) but its particles.
+
+        Args:
+            particles (int): sampled trajectories per candidate, ``>= 1``.
+            risk_q (float): tail fraction of the particles' returns that scores a
+                candidate, in ``(0, 1]``.
+
+        Examples:
+            >>> from torchrl_bv.modules import GaussianWorldModel
+            >>> env = ModelEnv(GaussianWorldModel(3, 1, hidden_sizes=(8,)), lambda t: t["action"])
+            >>> pets = env.with_particles(5, risk_q=0.5)
+            >>> (pets.particles, pets.risk_q, pets.model is env.model, env.particles)
+            (5, 0.5, True, 1)
+        """
+        other = ModelEnv(
+            self.model,
+            self.reward_fn,
+            self.termination_fn,
+            sample=self.sample,
+            action_bounds=self._action_bounds,
+            observation_shape=self.observation_shape,
+            action_shape=self.model_action_shape,
+            start_states=self.start_states,
+            batch_size=self.batch_size,
+            particles=particles,
+            risk_q=risk_q,
+        )
+        return other.set_keys(**asdict(self._tensor_keys))
+
+    def rollout(
+        self,
+        max_steps: int,
+        policy: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        callback: Callable[..., object] | None = None,
+        **kwargs: object,
+    ) -> TensorDictBase:
+        """The rollout of torchrl's :meth:`~torchrl.envs.EnvBase.rollout`, with ``P`` particles.
+
+        With one particle this is torchrl's rollout unchanged. With ``P`` particles the
+        rollout of a batch ``[*B]`` (``tensordict``, or the reset of ``auto_reset``) runs
+        torchrl's rollout on ``[*B, P]`` copies of it, with one model call per step: the
+        policy is called on the candidates (a ``[*B]`` TensorDict with the first particle's
+        entries) and every particle plays its candidate's action, so a policy must take and
+        return a TensorDict, as the planners' action setters do. Each particle's reward
+        counts up to its own first ``done`` (the planners' rule), its return ``G_p`` is the
+        sum of those, and the result, of batch ``[*B, T]``, holds per candidate:
+
+        - ``("next", reward)``: ``sum_p w_p r_{p,t}``, the particles' rewards weighted by
+          :func:`lower_tail_weights` of their returns, so that it sums over the steps to
+          the mean of the worst ``risk_q``-fraction of the returns (``risk_q = 1``: the
+          mean return);
+        - ``("next", done)``, ``("next", terminated)``: once every particle has ended;
+        - the action (of batch ``[*B, T]``) and, under ``particles``, every particle's own
+          transitions (batch ``[*B, T, P]``).
+
+        Keyword arguments are torchrl's (``tensordict``, ``auto_reset``,
+        ``break_when_any_done``, ...), except ``actions``.
+        """
+        if self.particles == 1:
+            return super().rollout(max_steps, policy, callback, **kwargs)
+        if kwargs.get("actions") is not None:
+            raise ValueError("particles > 1: pass the actions as a policy, not as actions=.")
+        tensordict = kwargs.pop("tensordict", None)
+        if kwargs.pop("auto_reset", True):
+            tensordict = self.reset(tensordict)
+        elif tensordict is None:
+            raise RuntimeError("tensordict must be provided when auto_reset is False")
+        batch = tensordict.batch_size
+        copies = tensordict.unsqueeze(-1).expand(*batch, self.particles).clone()
+        candidates = _CandidatePolicy(self, self.rand_action if policy is None else policy)
+        out = super().rollout(
+            max_steps, candidates, callback, auto_reset=False, tensordict=copies, **kwargs
+        )
+        return self._aggregate(out, batch)
+
+    def _aggregate(self, out: TensorDictBase, batch: torch.Size) -> TensorDictBase:
+        """One trajectory per candidate ``[*B, T]`` from the particles' rollout ``[*B, P, T]``."""
+        keys = self._tensor_keys
+        reward = out.get(("next", keys.reward))  # [*B, P, T, 1]
+        done = out.get(("next", keys.done))
+        # the planners' rule, per particle: rewards after its first done do not count
+        count = done.to(torch.int64).cumsum(-2)
+        reward = torch.where(count > done.to(torch.int64), torch.zeros_like(reward), reward)
+        weights = lower_tail_weights(reward.sum(-2).squeeze(-1), self.risk_q)  # [*B, P]
+        candidate_reward = (weights[..., None, None] * reward).sum(-3)  # [*B, T, 1]
+        ended = (count > 0).all(-3)
+        terminated = out.get(("next", keys.terminated)).to(torch.int64).cumsum(-2) > 0
+        steps = out.shape[-1]
+        result = TensorDict(
+            {
+                keys.action: out.get(keys.action)[..., 0, :, :],
+                ("next", keys.reward): candidate_reward,
+                ("next", keys.done): ended,
+                ("next", keys.terminated): terminated.all(-3),
+                keys.particles: out.transpose(-2, -1),
+            },
+            batch_size=(*batch, steps),
+            device=out.device,
+        )
+        return result.refine_names(..., "time")
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         obs_key = self.observation_key
@@ -351,6 +493,60 @@ class ModelEnv(ModelBasedEnvBase):
         """Imagined steps draw from torch's global generator: seed it with ``torch.manual_seed``."""
 
 
+class _CandidatePolicy:
+    """Calls a policy on the candidates and hands each candidate's action to its particles.
+
+    torchrl's rollout calls it on the ``[*B, P]`` particles; the policy sees the ``[*B]``
+    candidates (the first particle's entries) and its action is expanded over ``P``.
+    """
+
+    def __init__(self, env: ModelEnv, policy: Callable[[TensorDictBase], TensorDictBase]):
+        self.env, self.policy = env, policy
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        candidates = tensordict[..., 0]
+        out = self.policy(candidates)
+        out = candidates if out is None else out
+        key = self.env.tensor_keys.action
+        action = out.get(key)
+        dims = tensordict.batch_dims - 1
+        shape = (*tensordict.batch_size, *action.shape[dims:])
+        tensordict.set(key, action.unsqueeze(dims).expand(shape))
+        return tensordict
+
+
+def lower_tail_weights(returns: torch.Tensor, q: float) -> torch.Tensor:
+    """Weights ``w_p`` over the last dim whose weighted sum of ``returns`` is their lower CVaR.
+
+    With the ``P`` returns sorted from the worst, ``G_(1) <= G_(2) <= ...``, the ``j``-th
+    worst gets ``clip(t - j + 1, 0, 1) / t`` with ``t = max(q P, 1)`` (the weights of
+    :func:`torchrl_bv.objectives.functional.column_cvar`, on the lower tail): ``sum_p w_p
+    G_p`` is the mean of the worst ``q``-fraction, the ``floor(q P)`` worst returns in full
+    and a fraction of the next; ``q = 1`` gives ``1 / P`` each (the mean). A NaN return
+    counts as the worst, so it reaches the score. Ties share no weight arbitrarily: the
+    stable sort keeps the particles' order.
+
+    Args:
+        returns (Tensor): ``[*B, P]`` returns.
+        q (float): tail fraction, in ``(0, 1]``.
+
+    Examples:
+        >>> lower_tail_weights(torch.tensor([3.0, -1.0, 0.0, 5.0]), 0.5)
+        tensor([0.0000, 0.5000, 0.5000, 0.0000])
+        >>> lower_tail_weights(torch.tensor([3.0, -1.0, 0.0, 5.0]), 0.3)  # t = 1.2
+        tensor([0.0000, 0.8333, 0.1667, 0.0000])
+        >>> lower_tail_weights(torch.tensor([3.0, -1.0]), 1.0)
+        tensor([0.5000, 0.5000])
+    """
+    n = returns.shape[-1]
+    t = max(q * n, 1.0)
+    ranked = torch.where(torch.isnan(returns), torch.full_like(returns, -torch.inf), returns)
+    order = ranked.argsort(dim=-1, stable=True)  # worst first
+    rank = torch.arange(n, dtype=returns.dtype, device=returns.device)
+    by_rank = ((t - rank).clamp(0.0, 1.0) / t).expand_as(returns)
+    return torch.zeros_like(returns).scatter_(-1, order, by_rank)
+
+
 class _Placeholder(TensorDictModuleBase):
     """Stands in for the step module until the environment's keys are known."""
 
@@ -359,6 +555,22 @@ class _Placeholder(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError("ModelEnv is not initialised.")
+
+
+def check_particles(particles: int, risk_q: float) -> None:
+    """Refuses, in one line naming the argument, a particle count or tail fraction out of range.
+
+    Examples:
+        >>> check_particles(5, 0.2)
+        >>> check_particles(0, 1.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: particles must be an int >= 1, got 0.
+    """
+    if isinstance(particles, bool) or not isinstance(particles, int) or particles < 1:
+        raise ValueError(f"particles must be an int >= 1, got {particles!r}.")
+    if isinstance(risk_q, bool) or not isinstance(risk_q, (int, float)) or not 0 < risk_q <= 1:
+        raise ValueError(f"risk_q must be a number in (0, 1], got {risk_q!r}.")
 
 
 def _shape(

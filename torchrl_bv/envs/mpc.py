@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey
 from torchrl.modules import CEMPlanner, MPPIPlanner
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_bv.envs.model_env import ModelEnv
+from torchrl_bv.envs.model_env import ModelEnv, check_particles
 
 __all__ = ["PLANNERS", "MPCPolicy", "PlannedReturn", "make_planner"]
 
@@ -68,6 +68,8 @@ def make_planner(
     iterations: int = 3,
     elites: int = 8,
     temperature: float = 1.0,
+    particles: int | None = None,
+    risk_q: float | None = None,
 ) -> MPCPlannerBase:
     """A :class:`~torchrl.modules.CEMPlanner` or :class:`~torchrl.modules.MPPIPlanner` of torchrl.
 
@@ -81,6 +83,13 @@ def make_planner(
         iterations (int): refinements of the action distribution (``optim_steps``).
         elites (int): best candidates that refit it (``top_k``), at most ``population``.
         temperature (float): MPPI's inverse temperature on the returns (MPPI only).
+        particles (int, optional): sampled trajectories per candidate (PETS), ``>= 1``;
+            ``None`` keeps ``env``'s (:class:`ModelEnv` ``particles``).
+        risk_q (float, optional): a candidate scores the mean of its particles' worst
+            ``risk_q``-fraction of returns, in ``(0, 1]``; ``None`` keeps ``env``'s.
+            When either differs from ``env``'s, the planner rolls out
+            ``env.with_particles(particles, risk_q)`` (``planner.env``) and ``env`` is left
+            as it is.
 
     Examples:
         >>> from torchrl_bv.modules import GaussianWorldModel
@@ -88,6 +97,9 @@ def make_planner(
         ...                lambda t: -t["next", "observation"].norm(dim=-1, keepdim=True))
         >>> type(make_planner(env, "mppi", horizon=5, population=16, elites=4)).__name__
         'MPPIPlanner'
+        >>> pets = make_planner(env, horizon=5, population=16, elites=4, particles=5, risk_q=0.2)
+        >>> (pets.env.particles, pets.env.risk_q, env.particles)
+        (5, 0.2, 1)
     """
     if not isinstance(env, ModelEnv):
         raise ValueError(f"env must be a ModelEnv, got {type(env).__name__}.")
@@ -100,6 +112,14 @@ def make_planner(
         _positive_int(key, value)
     if elites > population:
         raise ValueError(f"elites ({elites}) must be at most population ({population}).")
+    if particles is not None or risk_q is not None:
+        wanted = (
+            env.particles if particles is None else particles,
+            env.risk_q if risk_q is None else risk_q,
+        )
+        check_particles(*wanted)
+        if wanted != (env.particles, env.risk_q):
+            env = env.with_particles(*wanted)
     reward_key = ("next", env.tensor_keys.reward)
     if name == "cem":
         return CEMPlanner(env, horizon, iterations, population, elites, reward_key=reward_key)

@@ -91,6 +91,11 @@ def check_evaluate_config(cfg: DictConfig) -> None:
         raise ConfigError(
             f"planner.temperature: expected a finite number > 0, got {cfg.planner.temperature!r}."
         )
+    _int_at_least(cfg, "planner.particles", 1)
+    if not 0 < cfg.planner.risk_q <= 1:  # NaN included
+        raise ConfigError(
+            f"planner.risk_q: expected a number in (0, 1], got {cfg.planner.risk_q!r}."
+        )
     episodes = _int_at_least(cfg, "episodes", 1)
     seed = _int_at_least(cfg, "seed", 0)
     if seed + episodes - 1 > SEED_MAX:

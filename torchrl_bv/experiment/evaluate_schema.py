@@ -34,6 +34,8 @@ class PlannerConfig:
     iterations: int = 3
     elites: int = 10
     temperature: float = 1.0
+    particles: int = 1
+    risk_q: float = 1.0
 
 
 @dataclass

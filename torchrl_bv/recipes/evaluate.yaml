@@ -28,6 +28,7 @@ hydra:
       Example: torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 yardsticks=[heuristic,random]
     footer: |-            # last lines of the help
       Keys of interest: planner=cem|mppi, planner.horizon, planner.population, planner.iterations, planner.elites,
+      planner.particles, planner.risk_q,
       episodes, seed, max_steps, sample, yardsticks, include_diverged, overwrite. Run it again to continue.
   job:
     name: evaluate        # Hydra job name

@@ -6,3 +6,5 @@ population: 100           # candidate plans per iteration, rolled out as one bat
 iterations: 3             # refits of the Gaussian over action sequences (optim_steps)
 elites: 10                # best candidates, weighted by exp(temperature * return) (top_k)
 temperature: 0.1          # inverse temperature of the return weights (returns are in reward units)
+particles: 1              # sampled trajectories per candidate, in one batch (PETS); 1: no particles
+risk_q: 1.0               # a candidate scores the mean of its particles' worst risk_q of returns, (0, 1]

@@ -1,0 +1,109 @@
+"""Planning time per real step with P particles per candidate (PETS), against P = 1.
+
+torchrl's ``CEMPlanner`` at the defaults of ``recipes/planner/cem.yaml`` (horizon 10,
+population 100, 3 iterations, 10 elites) plans on a LunarLander world model
+(``ModelEnv`` with ``LunarLanderReward`` and ``LunarLanderTermination``) from real
+LunarLander-v3 states (a random-policy episode of gymnasium). ``P = 1`` is mean
+propagation (today's default); ``P > 1`` rolls ``population x P`` sampled trajectories in one
+batched model call per imagined step, scored by the CVaR of the particles' returns
+(``--risk-q``, default 0.2: the lower tail costs the same as the mean).
+
+Every repeat plans from every state once per P, the P values in alternating order, so a
+disturbance on a shared machine hits all alike; the script prints, side by side, the median
+and the minimum milliseconds of wall clock per real step and their ratios to ``P = 1``,
+plus the median CPU time (this process) per real step and its ratio. The model is the
+reference 3 x 100 MLP (untrained: the cost does not depend on the weights); ``--hidden 16``
+times a tiny one.
+
+Run: ``python benchmarks/bench_planning_particles.py [--particles 1 5 10] [--states 8]
+[--repeats 3] [--hidden 100 100 100] [--risk-q 0.2] [--threads 1]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs import GymEnv
+
+from torchrl_bv.envs import (
+    LunarLanderReward,
+    LunarLanderTermination,
+    ModelEnv,
+    MPCPolicy,
+    make_planner,
+)
+from torchrl_bv.modules import GaussianWorldModel
+
+CEM = {"horizon": 10, "population": 100, "iterations": 3, "elites": 10}  # cem.yaml
+
+
+def real_states(count: int, seed: int) -> list[TensorDict]:
+    """``count`` observations of a random-policy LunarLander-v3 episode (restarted if it ends)."""
+    env = GymEnv("LunarLander-v3", continuous=True)
+    env.set_seed(seed)
+    try:
+        rollout = env.rollout(count, break_when_any_done=False)
+    finally:
+        env.close()
+    return [TensorDict(observation=obs.clone(), batch_size=[]) for obs in rollout["observation"]]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--particles", type=int, nargs="+", default=[1, 5, 10])
+    parser.add_argument("--states", type=int, default=8, help="real states planned from")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--hidden", type=int, nargs="+", default=[100, 100, 100])
+    parser.add_argument("--risk-q", type=float, default=0.2)
+    parser.add_argument("--threads", type=int, default=1)
+    ns = parser.parse_args()
+    torch.set_num_threads(ns.threads)
+    torch.manual_seed(0)
+    states = real_states(ns.states, seed=0)
+    model = GaussianWorldModel(8, 2, hidden_sizes=tuple(ns.hidden)).eval()
+    dream = ModelEnv(model, LunarLanderReward(), LunarLanderTermination(), action_bounds=(-1, 1))
+    policies = {
+        p: MPCPolicy(make_planner(dream, "cem", **CEM, particles=p, risk_q=ns.risk_q))
+        for p in ns.particles
+    }
+    for policy in policies.values():  # warm-up
+        policy(states[0].clone())
+    wall: dict[int, list[float]] = {p: [] for p in ns.particles}
+    cpu: dict[int, list[float]] = {p: [] for p in ns.particles}
+    for repeat in range(ns.repeats):
+        order = ns.particles if repeat % 2 == 0 else ns.particles[::-1]
+        for p in order:
+            policy = policies[p]
+            for state in states:
+                policy.reset_timing()
+                policy(state.clone())
+                wall[p].append(policy.planning_seconds)
+                cpu[p].append(policy.planning_cpu_seconds)
+    base = ns.particles[0]
+    med = {p: statistics.median(v) for p, v in wall.items()}
+    cpu_med = {p: statistics.median(v) for p, v in cpu.items()}
+    low = {p: min(v) for p, v in wall.items()}
+    print(
+        f"CEM {CEM}, risk_q={ns.risk_q}, model hidden {tuple(ns.hidden)}, "
+        f"{ns.states} LunarLander states x {ns.repeats} repeats, {ns.threads} thread(s)"
+    )
+    print(
+        f"{'P':>4} {'batch':>6} {'median ms':>10} {'ratio':>6} {'min ms':>8} {'ratio':>6} "
+        f"{'cpu ms':>8} {'ratio':>6}"
+    )
+    for p in ns.particles:
+        print(
+            f"{p:>4} {CEM['population'] * p:>6} {1e3 * med[p]:>10.1f} {med[p] / med[base]:>6.2f} "
+            f"{1e3 * low[p]:>8.1f} {low[p] / low[base]:>6.2f} "
+            f"{1e3 * cpu_med[p]:>8.1f} {cpu_med[p] / cpu_med[base]:>6.2f}"
+        )
+
+
+if __name__ == "__main__":
+    start = time.perf_counter()
+    main()
+    print(f"({time.perf_counter() - start:.0f} s)")
