@@ -12,7 +12,7 @@ from tensordict.utils import NestedKey
 from torchrl.modules import CEMPlanner, MPPIPlanner
 from torchrl.modules.planners.common import MPCPlannerBase
 
-from torchrl_bv.envs.model_env import ModelEnv
+from torchrl_bv.envs.model_env import ModelEnv, check_particles
 
 __all__ = ["PLANNERS", "MPCPolicy", "PlannedReturn", "check_planner_options", "make_planner"]
 
@@ -62,6 +62,8 @@ def check_planner_options(
     iterations: int = 3,
     elites: int = 8,
     temperature: float = 1.0,
+    particles: int = 1,
+    risk_q: float = 1.0,
 ) -> None:
     """Refuses the options that :func:`make_planner` cannot build a planner with.
 
@@ -98,6 +100,7 @@ def check_planner_options(
         or temperature <= 0
     ):
         raise ValueError(f"temperature: expected a finite number > 0, got {temperature!r}.")
+    check_particles(particles, risk_q)
 
 
 def make_planner(
@@ -109,6 +112,8 @@ def make_planner(
     iterations: int = 3,
     elites: int = 8,
     temperature: float = 1.0,
+    particles: int | None = None,
+    risk_q: float | None = None,
 ) -> MPCPlannerBase:
     """A :class:`~torchrl.modules.CEMPlanner` or :class:`~torchrl.modules.MPPIPlanner` of torchrl.
 
@@ -123,6 +128,13 @@ def make_planner(
         elites (int): best candidates that refit it (``top_k``), at most ``population``.
         temperature (float): MPPI's inverse temperature on the returns (MPPI only; a
             finite number > 0 either way).
+        particles (int, optional): sampled trajectories per candidate (PETS), ``>= 1``;
+            ``None`` keeps ``env``'s (:class:`ModelEnv` ``particles``).
+        risk_q (float, optional): a candidate scores the mean of its particles' worst
+            ``risk_q``-fraction of returns, in ``(0, 1]``; ``None`` keeps ``env``'s.
+            When either differs from ``env``'s, the planner rolls out
+            ``env.with_particles(particles, risk_q)`` (``planner.env``) and ``env`` is left
+            as it is.
 
     Raises:
         ValueError: ``env`` is not a :class:`ModelEnv`, or an option is refused by
@@ -134,6 +146,9 @@ def make_planner(
         ...                lambda t: -t["next", "observation"].norm(dim=-1, keepdim=True))
         >>> type(make_planner(env, "mppi", horizon=5, population=16, elites=4)).__name__
         'MPPIPlanner'
+        >>> pets = make_planner(env, horizon=5, population=16, elites=4, particles=5, risk_q=0.2)
+        >>> (pets.env.particles, pets.env.risk_q, env.particles)
+        (5, 0.2, 1)
     """
     if not isinstance(env, ModelEnv):
         raise ValueError(f"env must be a ModelEnv, got {type(env).__name__}.")
@@ -145,6 +160,14 @@ def make_planner(
         elites=elites,
         temperature=temperature,
     )
+    if particles is not None or risk_q is not None:
+        wanted = (
+            env.particles if particles is None else particles,
+            env.risk_q if risk_q is None else risk_q,
+        )
+        check_particles(*wanted)
+        if wanted != (env.particles, env.risk_q):
+            env = env.with_particles(*wanted)
     reward_key = ("next", env.tensor_keys.reward)
     if name == "cem":
         return CEMPlanner(env, horizon, iterations, population, elites, reward_key=reward_key)
