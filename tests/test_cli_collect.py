@@ -14,6 +14,11 @@ def test_collect_into_the_cache_is_what_train_uses(cli, tmp_path):
     assert len(ds) >= 60 and ds.metadata.seed == 3
     assert ds.metadata.operator_params["edge_fraction"] == 0.9  # the recipe's value
     assert f"dataset written to {cached[-1]}" in out
+    # whole episodes: more transitions than asked, and the line says how many
+    assert (
+        f"collected {len(ds):,} transitions ({ds.num_episodes:,} whole episodes; size=60 asked)"
+        in out
+    )
 
     # train finds that dataset (no second collection) because the cache name matches
     run_dir = tmp_path / "run"

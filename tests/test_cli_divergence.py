@@ -9,11 +9,15 @@ ARGS = ("recipe=lunar_lander/mean", "profile=smoke")
 
 def test_diverged_run_exits_3_and_is_recorded(cli, tmp_path, datasets):
     data = f"dataset.path={datasets['lunar_lander']}"
-    status, _, err = cli("train", *ARGS, data, "optimizer.lr=1e2", "hydra.run.dir=bad")
+    status, out, err = cli("train", *ARGS, data, "optimizer.lr=1e2", "hydra.run.dir=bad")
     lines = [line for line in err.splitlines() if line.strip()]
     assert status == 3 and len(lines) == 1 and "Traceback" not in err, err
     assert "bad: training diverged: the validation NLL of epoch 1" in lines[0]
     assert "optimizer.lr" in lines[0]
+    # the log says so too, and does not present it as a finished run to report on
+    assert "bad: training diverged (the validation NLL of epoch 1" in out + err
+    assert "finished" not in out + err and "figures:" not in out + err
+    assert "(a diverged run: torchrl-bv report lists it under 'Diverged runs'" in out
     results = json.loads((tmp_path / "bad" / "results.json").read_text())
     verdict = results["divergence"]
     assert verdict["diverged"] is True and verdict["val_nll_mean"] > verdict["bound"]
@@ -21,8 +25,9 @@ def test_diverged_run_exits_3_and_is_recorded(cli, tmp_path, datasets):
     # every test metric is a finite number or null (never NaN in the JSON)
     assert all(v is None or abs(v) < float("inf") for v in results["test"].values())
 
-    status, _, err = cli("train", *ARGS, data, "hydra.run.dir=good")
+    status, out, err = cli("train", *ARGS, data, "hydra.run.dir=good")
     assert status == 0, err
+    assert "good: finished, test metrics" in out + err and "figures: torchrl-bv report" in out
     good = json.loads((tmp_path / "good" / "results.json").read_text())["divergence"]
     assert good["diverged"] is False and good["reason"] is None
     assert (

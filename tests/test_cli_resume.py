@@ -69,3 +69,46 @@ def test_resume_refuses_a_changed_config(cli, tmp_path, datasets, interrupt_at_e
     assert "cannot resume, seed was 0 and is now 5" in err
     assert OmegaConf.load(run_dir / "config.yaml").seed == 0
     assert "seed=5" not in (run_dir / ".hydra" / "overrides.yaml").read_text()  # record kept
+
+
+def _csv_files(run_dir):
+    folder = run_dir / "logs" / "train" / "scalars"
+    return {p.name: p.read_bytes() for p in sorted(folder.glob("*.csv"))}
+
+
+def test_extending_a_finished_run_ends_like_the_longer_run(
+    cli, tmp_path, datasets, interrupt_at_epoch
+):
+    data = f"dataset.path={datasets['lunar_lander']}"
+    six = ("recipe=lunar_lander/spmo_mo", "profile=smoke", "train.epochs=6", data)
+    status, _, err = cli("train", *six, f"hydra.run.dir={tmp_path / 'six'}")
+    assert status == 0, err
+    longer = json.loads((tmp_path / "six" / "results.json").read_text())
+
+    run_dir = tmp_path / "three"
+    status, _, err = cli("train", *ARGS, data, f"hydra.run.dir={run_dir}")
+    assert status == 0, err
+    status, _, err = cli("train", *ARGS, data, f"hydra.run.dir={run_dir}")
+    assert status == 2 and "train.epochs=N" in err  # the refusal names the extension
+    status, _, err = cli("train", run_dir, "train.epochs=2")
+    assert status == 2 and "train.epochs was 3 and is now 2" in err and "not shortened" in err
+
+    disarm = interrupt_at_epoch(4)  # the extension is killed during its second epoch
+    status, _, err = cli("train", run_dir, "train.epochs=6")
+    assert status == 130, err
+    assert not (run_dir / "results.json").exists()  # no longer looks finished (3 epochs)
+    saved = OmegaConf.load(run_dir / "config.yaml")
+    assert saved.train.epochs == 6
+    assert OmegaConf.to_container(saved.continued) == [{"from_epochs": 3, "to_epochs": 6}]
+    disarm()
+    status, _, err = cli("train", run_dir)  # the recorded overrides now ask for 6 epochs
+    assert status == 0, err
+
+    extended = json.loads((run_dir / "results.json").read_text())
+    assert _csv_files(run_dir) == _csv_files(tmp_path / "six")  # bitwise
+    for key in ("test", "divergence", "final_hyperparameters", "epochs", "split_sizes"):
+        assert extended[key] == longer[key], key
+    assert extended["continued"] == [{"from_epochs": 3, "to_epochs": 6}]
+    assert "continued" not in longer
+    status, out, err = cli("train", run_dir)
+    assert status == 0 and "already finished" in out + err

@@ -254,3 +254,56 @@ def test_a_failed_background_write_is_raised_and_keeps_the_old_checkpoint(tmp_pa
         fit(_twins(), TRAIN, VAL, epochs=3, logger=None, checkpoint_dir=ckpt, progress=False)
     assert (ckpt / CHECKPOINT_NAME).read_bytes() == before
     assert not list(ckpt.glob(".*tmp"))
+
+
+def _tensorboard_scalars(folder):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder))
+    events.Reload()
+    return {tag: {e.step: e.value for e in events.Scalars(tag)} for tag in events.Tags()["scalars"]}
+
+
+def test_extra_loggers_receive_every_scalar_beside_the_csv_logs(tmp_path):
+    pytest.importorskip("tensorboard")
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+    from torchrl_bv.report import read_scalar_csv
+
+    plain = fit(_twins(), TRAIN, VAL, epochs=2, log_dir=tmp_path / "plain", progress=False)
+    board = TensorboardLogger(exp_name="train", log_dir=str(tmp_path / "tb"))
+    both = fit(
+        _twins(), TRAIN, VAL, epochs=2, log_dir=tmp_path / "both", progress=False,
+        extra_loggers=[board],
+    )  # fmt: skip
+    assert both == plain  # another logger changes no number
+    csv_dir, plain_dir = scalars_dir(tmp_path / "both"), scalars_dir(tmp_path / "plain")
+    names = sorted(p.name for p in csv_dir.glob("*.csv"))
+    assert names == sorted(p.name for p in plain_dir.glob("*.csv")) and "alpha_mean.csv" in names
+    for name in names:
+        assert (csv_dir / name).read_bytes() == (plain_dir / name).read_bytes(), name
+    # flushed after every epoch: readable while the run would still be going
+    scalars = _tensorboard_scalars(tmp_path / "tb" / "train")
+    assert sorted(scalars) == sorted(n.removesuffix(".csv") for n in names)
+    for tag, values in scalars.items():
+        logged = read_scalar_csv(csv_dir / f"{tag}.csv")
+        assert values == pytest.approx(logged, nan_ok=True, rel=1e-6), tag  # float32 events
+
+
+def test_csv_logs_have_no_header_and_read_back_with_header_none(tmp_path):
+    """The layout docs/usage.md documents: ``<epoch>,<value>`` lines, no header line."""
+    history = fit(_twins(), TRAIN, VAL, epochs=3, log_dir=tmp_path, progress=False)
+    lines = (scalars_dir(tmp_path) / "alpha_mean.csv").read_text().splitlines()
+    assert lines == [f"{epoch},{h['alpha_mean']!r}" for epoch, h in enumerate(history)]
+
+
+def test_a_logger_of_a_missing_package_is_one_clear_error(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a)
+    )
+    with pytest.raises(ImportError, match=r"^logger='wandb' needs the wandb package, which is not"):
+        fit(_twins(), TRAIN, VAL, epochs=1, log_dir=tmp_path, extra_loggers=["wandb"])
+    assert not list(tmp_path.rglob("*.csv"))  # refused before the first epoch

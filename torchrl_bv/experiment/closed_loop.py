@@ -36,6 +36,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from torchrl_bv.experiment.build import SEED_MAX, build
+from torchrl_bv.experiment.device import resolve_device
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.experiment.rundir import CONFIG_FILE, RunDirectory
 from torchrl_bv.files import atomic_write_text
@@ -163,12 +164,15 @@ def find_evaluable_runs(directory: Path, *, include_diverged: bool = False) -> l
     return runs
 
 
-def load_world_model(run: RunDirectory) -> tuple[DictConfig, nn.Module]:
+def load_world_model(
+    run: RunDirectory, device: torch.device | str = "cpu"
+) -> tuple[DictConfig, nn.Module]:
     """The run's resolved configuration and its trained world model (eval mode, no grads).
 
     The model is built from ``config.yaml`` (``model`` node) and loaded from the trainer
-    state of ``checkpoints/last.pt`` (``torch.load(weights_only=True)``), normalisers
-    included.
+    state of ``checkpoints/last.pt`` (``torch.load(weights_only=True)``, onto the CPU, so a
+    checkpoint written on a GPU loads anywhere), normalisers included, then moved to
+    ``device``.
     """
     from torchrl_bv.trainers import CHECKPOINT_NAME, CheckpointError, load_checkpoint
 
@@ -184,7 +188,7 @@ def load_world_model(run: RunDirectory) -> tuple[DictConfig, nn.Module]:
             f"{path}: its world model does not fit the run's config.yaml ({reason})"
         ) from None
     model.eval().requires_grad_(False)
-    return cfg, model
+    return cfg, model.to(device)
 
 
 # ------------------------------------------------------------------ policies
@@ -256,7 +260,7 @@ def _yardstick_policy(env_name: str, name: str, env: Any) -> Any:
 
 
 def _run_target(run: RunDirectory, cfg: DictConfig) -> _Target:
-    run_cfg, model = load_world_model(run)
+    run_cfg, model = load_world_model(run, resolve_device(cfg.device))
     env_name = str(run_cfg.env)
     if env_name == "predator_prey":
         from torchrl_bv.data.mpe import OBSERVATION_DEFAULTS, WORLD_DEFAULTS
@@ -325,6 +329,9 @@ def _open_loop_error(model: nn.Module, episode: TensorDictBase, horizons: list[i
     from torchrl_bv.experiment.evaluate import evaluate_test_split
 
     steps = episode.shape[0]
+    device = next(model.parameters()).device
+    if device.type != "cpu":  # the real environment's trajectory is on the CPU
+        episode = episode.to(device)
     fits = [h for h in horizons if h <= steps]
     metrics: dict[str, float | None] = {f"open_loop_nll_h{h}": None for h in horizons}
     metrics.update(evaluate_test_split(model, episode, horizons=fits, num_sequences=steps))
@@ -461,6 +468,7 @@ def evaluate_task(cfg: DictConfig) -> list[Path]:
     ``threads`` sets torch's intra-op threads for the evaluation only.
     """
     check_evaluate_config(cfg)
+    resolve_device(cfg.device)  # an unavailable device is refused before any run is read
     threads = torch.get_num_threads()
     try:
         if cfg.threads > 0:

@@ -12,6 +12,7 @@ from torchrl_bv.environments import get_environment
 from torchrl_bv.experiment.build import validate_config
 from torchrl_bv.experiment.dataset import (
     collect_dataset,
+    collected_line,
     dataset_lock,
     dataset_path,
     env_arguments,
@@ -64,5 +65,5 @@ def collect_task(cfg: DictConfig) -> Path:
             overwrite=bool(cfg.overwrite),
             progress=bool(cfg.progress),
         )
-    print(f"dataset written to {path}")
+    print(f"dataset written to {path}: {collected_line(path, int(cfg.dataset.size))}")
     return path

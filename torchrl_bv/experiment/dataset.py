@@ -16,7 +16,13 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_bv.experiment.errors import ConfigError
 from torchrl_bv.files import exclusive_lock
 
-__all__ = ["collect_dataset", "dataset_lock", "dataset_path", "prepare_dataset"]
+__all__ = [
+    "collect_dataset",
+    "collected_line",
+    "dataset_lock",
+    "dataset_path",
+    "prepare_dataset",
+]
 
 log = logging.getLogger(__name__)
 
@@ -133,6 +139,31 @@ def collect_dataset(
     )
 
 
+def collected_line(path: Path, asked: int) -> str:
+    """What a collection gave: ``collected 3,210 transitions (14 whole episodes; size=3000 asked)``.
+
+    Collectors stop at the end of the episode that reaches ``size``, so a dataset holds at
+    least ``size`` transitions, usually more.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_bv.data import DatasetMetadata, save_dataset
+        >>> from torchrl_bv.data.synthetic import example_transitions
+        >>> data = example_transitions(num_episodes=3, episode_length=5)
+        >>> meta = DatasetMetadata(env_name="lunar_lander", operator="example", seed=0)
+        >>> path = save_dataset(data, f"{tempfile.mkdtemp()}/d", metadata=meta)
+        >>> collected_line(path, 12)
+        'collected 15 transitions (3 whole episodes; size=12 asked)'
+    """
+    from torchrl_bv.data.storage import METADATA_FILE, DatasetMetadata
+
+    meta = DatasetMetadata.from_json((path / METADATA_FILE).read_text(), path=path)
+    return (
+        f"collected {meta.size:,} transitions ({meta.num_episodes:,} whole episodes; "
+        f"size={asked} asked)"
+    )
+
+
 def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
     """Loads the run's dataset, collecting it first when absent; checks its environment.
 
@@ -175,7 +206,7 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
             if path.exists():  # collected by the process we waited for
                 return load_dataset(path, env_name=cfg.env)
             log.info(
-                "dataset %s absent: collecting %d transitions of %s",
+                "dataset %s absent: collecting at least %d transitions of %s (whole episodes)",
                 path,
                 cfg.dataset.size,
                 cfg.env,
@@ -191,4 +222,5 @@ def prepare_dataset(cfg: DictConfig, *, progress: bool = True) -> Any:
                 num_envs=int(cfg.dataset.num_envs),
                 progress=progress,
             )
+            log.info("%s: %s", path, collected_line(path, int(cfg.dataset.size)))
     return load_dataset(path, env_name=cfg.env, env_kwargs=env_kwargs)

@@ -52,6 +52,7 @@ class EvaluateRunConfig:
     overwrite: bool = False
     progress: bool = True
     threads: int = 1
+    device: str = "cpu"
 
 
 def register_evaluate_schema() -> None:

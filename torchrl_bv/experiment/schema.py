@@ -125,6 +125,8 @@ class TrainRunConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     resume: bool = False
     threads: int = 1
+    device: str = "cpu"
+    logger: str = "csv"
 
 
 @dataclass

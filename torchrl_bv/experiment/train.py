@@ -34,6 +34,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_bv.experiment.build import build, check_horizon, check_splits, validate_config
+from torchrl_bv.experiment.device import resolve_device
 from torchrl_bv.experiment.divergence import check_divergence, report_divergence
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.experiment.rundir import (
@@ -51,8 +52,16 @@ log = logging.getLogger(__name__)
 
 LOGGER_NAME = "train"  # CSV scalars in <run>/logs/train/scalars/<name>.csv
 
-# Keys that may differ between a run and its resumption.
-IGNORED_ON_RESUME = ("resume", "threads", "train.progress")
+# Keys that may differ between a run and its resumption (where it runs and what else it
+# logs to; the CSV logs are always written). A config.yaml written before ``device`` and
+# ``logger`` existed resumes too.
+IGNORED_ON_RESUME = ("resume", "threads", "train.progress", "device", "logger")
+
+# config.yaml: the record of a run's extensions (``train RUN_DIR train.epochs=N``), a list
+# of ``{from_epochs, to_epochs}`` (train.epochs before and after); copied to results.json.
+CONTINUED_KEY = "continued"
+EXTENDABLE = "train.epochs"  # the one key a resumed run may change (upwards only)
+LOGGERS = ("csv", "tensorboard", "wandb")
 
 
 def _output_dir() -> Path:
@@ -77,7 +86,13 @@ def _remove_empty_parents(path: Path) -> None:
             return  # not empty (other runs) or not ours
 
 
-def _check_same_config(run_dir: RunDirectory, cfg: DictConfig) -> None:
+def _check_same_config(run_dir: RunDirectory, cfg: DictConfig) -> int | None:
+    """Refuses a resumption with another configuration; returns the saved epochs of an extension.
+
+    Only ``train.epochs`` may change, and only upwards (the run is then continued to the
+    new number of epochs); the return value is the saved ``train.epochs`` in that case,
+    else ``None``.
+    """
     saved = OmegaConf.to_container(run_dir.read_config(), resolve=True)
     now = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(saved, dict) and isinstance(now, dict)
@@ -93,26 +108,46 @@ def _check_same_config(run_dir: RunDirectory, cfg: DictConfig) -> None:
         return out
 
     a, b = flat(saved), flat(now)
+    extended_from = None
     for key in sorted(set(a) | set(b)):
-        if key in IGNORED_ON_RESUME:
+        if key in IGNORED_ON_RESUME or key == CONTINUED_KEY:
             continue
+        if key == EXTENDABLE and a.get(key) != b.get(key):
+            before, after = a.get(key), b.get(key)
+            if isinstance(before, int) and isinstance(after, int) and after > before:
+                extended_from = before
+                continue
+            raise RunDirectoryError(
+                f"{run_dir.path}: cannot resume, {key} was {before!r} and is now {after!r}; "
+                "a run can be extended (a larger train.epochs), not shortened."
+            )
         if a.get(key) != b.get(key):
             raise RunDirectoryError(
                 f"{run_dir.path}: cannot resume, {key} was {a.get(key)!r} and is now "
                 f"{b.get(key)!r}; use the original overrides or another run directory."
             )
+    return extended_from
 
 
-def _check_run_dir(run_dir: RunDirectory, cfg: DictConfig) -> bool:
-    """Returns True when the run is already finished (and ``resume`` asks to skip it)."""
+class _RunState(NamedTuple):
+    """What :func:`_check_run_dir` found: skip a finished run, or extend it from N epochs."""
+
+    finished: bool
+    extended_from: int | None = None
+
+
+def _check_run_dir(run_dir: RunDirectory, cfg: DictConfig) -> _RunState:
+    """Whether the run is finished (and ``resume`` asks to skip it) or is being extended."""
     if run_dir.is_finished():
         if cfg.resume:
+            extended_from = None
             if run_dir.config_path.is_file():
-                _check_same_config(run_dir, cfg)
-            return True
+                extended_from = _check_same_config(run_dir, cfg)
+            return _RunState(finished=extended_from is None, extended_from=extended_from)
         raise RunDirectoryError(
             f"{run_dir.path}: holds a finished run (results.json); pick another directory "
-            "(hydra.run.dir=...) or delete it."
+            "(hydra.run.dir=...), delete it, or extend it with `torchrl-bv train RUN_DIR "
+            "train.epochs=N`."
         )
     if run_dir.has_started():
         if not cfg.resume:
@@ -121,8 +156,65 @@ def _check_run_dir(run_dir: RunDirectory, cfg: DictConfig) -> bool:
                 "(or pick another directory with hydra.run.dir=...)."
             )
         if run_dir.config_path.is_file():
-            _check_same_config(run_dir, cfg)
-    return False
+            return _RunState(finished=False, extended_from=_check_same_config(run_dir, cfg))
+    return _RunState(finished=False)
+
+
+def _check_logger(cfg: DictConfig) -> None:
+    from torchrl_bv.trainers.fit import missing_logger_package
+
+    if cfg.logger not in LOGGERS:
+        raise ConfigError(f"logger: expected one of {', '.join(LOGGERS)}, got {cfg.logger!r}.")
+    missing = missing_logger_package(str(cfg.logger))
+    if missing is not None:
+        raise ConfigError(
+            f"logger: {cfg.logger} needs the {missing} package, which is not installed "
+            f"(pip install {missing}), or use logger=csv (the CSV logs are always written)."
+        )
+
+
+def _extra_loggers(cfg: DictConfig, run_dir: RunDirectory) -> list[Any]:
+    """The logger of ``logger=tensorboard|wandb``, beside the CSV logs (none for ``csv``)."""
+    if cfg.logger == "tensorboard":  # event files in logs/train/, beside scalars/
+        from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+        return [TensorboardLogger(exp_name=LOGGER_NAME, log_dir=str(run_dir.logs_dir))]
+    if cfg.logger == "wandb":  # one W&B run per launch, named after the run directory
+        from torchrl.record.loggers.wandb import WandbLogger
+
+        return [
+            WandbLogger(
+                exp_name=run_dir.path.name,
+                save_dir=str(run_dir.logs_dir),
+                project="torchrl_bv",
+                config=OmegaConf.to_container(cfg, resolve=True),
+            )
+        ]
+    return []
+
+
+def _record_extension(run_dir: RunDirectory, cfg: DictConfig, extended_from: int) -> list:
+    """Writes the extension into ``config.yaml`` and makes the run unfinished again.
+
+    ``results.json`` is removed first, so that a kill in between leaves an unfinished run
+    (which the same command continues), never a finished-looking one with more epochs asked.
+    """
+    saved = OmegaConf.to_container(run_dir.read_config(), resolve=True)
+    assert isinstance(saved, dict)
+    record = list(saved.get(CONTINUED_KEY) or [])
+    record.append({"from_epochs": extended_from, "to_epochs": int(cfg.train.epochs)})
+    run_dir.results_path.unlink(missing_ok=True)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(config, dict)
+    config[CONTINUED_KEY] = record
+    run_dir.write_config(config)
+    log.info(
+        "%s: extending the run from train.epochs=%d to %d, from its last checkpoint",
+        run_dir.path,
+        extended_from,
+        int(cfg.train.epochs),
+    )
+    return record
 
 
 def _split(cfg: DictConfig, dataset: Any) -> Any:
@@ -186,7 +278,10 @@ def _train_locked(
         log.info("removed %s, left by an interrupted write", leftover)
     try:
         validate_config(cfg)
-        if _check_run_dir(run_dir, cfg):
+        device = resolve_device(cfg.device)
+        _check_logger(cfg)
+        state = _check_run_dir(run_dir, cfg)
+        if state.finished:
             log.info("%s: already finished, skipped", run_dir.path)
             results = run_dir.read_results()
             report_divergence(run_dir, results)
@@ -200,13 +295,16 @@ def _train_locked(
         check_splits(cfg, splits)
         check_horizon(cfg, splits.validation)
         torch.manual_seed(int(cfg.seed))
-        components = _build_components(cfg, splits, optimizers)
+        components = _build_components(cfg, splits, optimizers, device)
+        splits = _to_device(splits, device)
     except BaseException:
         if fresh and run_dir.path.is_dir() and _only_hydra_files(run_dir.path):
             shutil.rmtree(run_dir.path, ignore_errors=True)
             _remove_empty_parents(run_dir.path)
         raise
-    if not run_dir.config_path.is_file():
+    if state.extended_from is not None:
+        _record_extension(run_dir, cfg, state.extended_from)
+    elif not run_dir.config_path.is_file():
         run_dir.write_config(cfg)
     start = time.perf_counter()
     model, history = _fit(cfg, run_dir, splits, components, callbacks)
@@ -237,12 +335,132 @@ def _train_locked(
         "split_sizes": {k: len(getattr(splits, k)) for k in ("train", "validation", "test")},
         "dataset": str(dataset.path),
         "train_seconds": time.perf_counter() - start,
+        "device": str(device),
+        "final_hyperparameters": final_hyperparameters(components["trainer"]),
+        "test_shift": _test_shifts(test, components),
     }
+    continued = run_dir.read_config().get(CONTINUED_KEY)
+    if continued:
+        results[CONTINUED_KEY] = OmegaConf.to_container(continued)
+    results["descriptions"] = describe_results(results, components)
     run_dir.write_results(results)
-    log.info("%s: finished, test metrics %s", run_dir.path, test)
-    print(f"results written to {run_dir.results_path}; figures: torchrl-bv report {run_dir.path}")
+    if divergence["diverged"]:
+        log.warning(
+            "%s: training diverged (%s); test metrics %s", run_dir.path, divergence["reason"], test
+        )
+        print(
+            f"results written to {run_dir.results_path} (a diverged run: torchrl-bv report "
+            "lists it under 'Diverged runs', outside its tables and figures)"
+        )
+    else:
+        log.info("%s: finished, test metrics %s", run_dir.path, test)
+        print(
+            f"results written to {run_dir.results_path}; figures: torchrl-bv report {run_dir.path}"
+        )
     report_divergence(run_dir, results)
     return results
+
+
+def _plain(value: Any) -> Any:
+    """A float for a one-element tensor, a list of floats for a vector."""
+    t = torch.as_tensor(value).detach().cpu().double()
+    return float(t) if t.numel() == 1 else t.reshape(-1).tolist()
+
+
+def final_hyperparameters(trainer: Any) -> dict[str, Any]:
+    """The hyperparameters the model ends with, as ``results.json`` stores them.
+
+    A meta-optimised run: the meta-policy's mean ``E[pi]`` of every hyperparameter at the
+    end of training (after its last step), e.g. the final alpha-bar ``{"alpha": 0.47}``; a
+    fixed-coefficient run: the loss's coefficients (Mean and Worst their implied
+    ``alpha``/``beta``), e.g. ``{"alpha": 0.3, "beta": 0.0001}``.
+
+    Examples:
+        >>> from torchrl_bv.meta import FixedAlphaTrainer
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import SPMOLoss
+        >>> loss = SPMOLoss(GaussianWorldModel(2, 1, hidden_sizes=(4,)), alpha=0.25, beta=0.5)
+        >>> final_hyperparameters(FixedAlphaTrainer(loss))
+        {'alpha': 0.25, 'beta': 0.5}
+    """
+    policy = getattr(trainer, "policy", None)
+    if policy is not None:
+        with torch.no_grad():
+            mean = policy.mean()
+        return {name: _plain(v) for name, v in zip(policy.names, mean.unbind(-1))}
+    loss = trainer.loss_module
+    values = {**getattr(loss, "fixed_coefficients", {}), **loss.coefficient_values()}
+    return {name: _plain(v) for name, v in values.items()}
+
+
+def _objective_of(key: str, components: dict[str, Any]) -> Any:
+    if key == TEST_META_OBJECTIVE:
+        return components["meta_objective"]
+    return components["val_objectives"].get(key[len(TEST_META_OBJECTIVE) + 1 :])
+
+
+def _test_shifts(test: dict[str, Any], components: dict[str, Any]) -> dict[str, str | None]:
+    """Per ``test`` entry: ``"none"`` (raw NLL) or ``"utopia"`` (utopia-shifted NLL).
+
+    ``None`` for an objective of another package that does not say (no ``shift``).
+    """
+    shifts: dict[str, str | None] = {}
+    for key in test:
+        if key == TEST_META_OBJECTIVE or key.startswith(f"{TEST_META_OBJECTIVE}_"):
+            shift = getattr(_objective_of(key, components), "shift", None)
+            shifts[key] = None if shift is None else str(shift)
+        else:
+            shifts[key] = "none"
+    return shifts
+
+
+_SHIFT_TEXT = {
+    "none": "raw NLL (no shift)",
+    "utopia": "utopia-shifted NLL (each agent's NLL minus its utopia point, the smallest "
+    "NLL of that agent in the scored data), as the meta-objectives use it by default",
+    None: "shift not stated by the objective",
+}
+
+
+def describe_results(results: dict[str, Any], components: dict[str, Any]) -> dict[str, str]:
+    """``results.json``'s ``descriptions``: dotted key -> what the entry is (units, shift)."""
+    test = results["test"]
+    shifts = results["test_shift"]
+    out = {}
+    for key in test:
+        shift = _SHIFT_TEXT[shifts.get(key)]
+        if key == "nll_mean":
+            text = "mean per-sample NLL of the test split, nats (per agent, then averaged)"
+        elif key == "nll_worst":
+            text = "largest per-sample NLL of the test split, nats (per agent, then averaged)"
+        elif key.startswith("open_loop_nll_h"):
+            h = key[len("open_loop_nll_h") :]
+            text = (
+                f"mean NLL of the prediction {h} step(s) ahead on test windows of {h} "
+                "transition(s), nats (eval.horizons)"
+            )
+        else:
+            objective = _objective_of(key, components)
+            where = (
+                "the run's meta-objective"
+                if key == TEST_META_OBJECTIVE
+                else f"val_objectives.{key[len(TEST_META_OBJECTIVE) + 1 :]}"
+            )
+            text = f"{where}, {objective!r}, on the test split"
+        out[f"test.{key}"] = f"{text}; {shift}; null: not computable or not finite"
+    out["test_shift"] = "per test entry: none (raw NLL) or utopia (utopia-shifted NLL)"
+    out["final_hyperparameters"] = (
+        "meta-optimised run: the meta-policy's mean E[pi] of every hyperparameter at the end "
+        "of training (alpha: the final alpha-bar); fixed run: the loss's coefficients"
+    )
+    out["epochs"] = "train.epochs, the epochs trained (extensions included)"
+    out["divergence"] = "the divergence verdict (torchrl_bv.experiment.divergence)"
+    out["device"] = "where the run trained (the device key)"
+    if CONTINUED_KEY in results:
+        out[CONTINUED_KEY] = (
+            "the run's extensions: train.epochs before (from_epochs) and after (to_epochs)"
+        )
+    return out
 
 
 TADAM = "torchrl_bv.optim.TAdam"
@@ -348,9 +566,28 @@ def _optimizer_options(cfg: DictConfig) -> dict[str, OptimizerOptions]:
     return options
 
 
+def _to_device(splits: Any, device: torch.device) -> Any:
+    """The splits on ``device`` (unchanged on the CPU, where the data already is)."""
+    if device == torch.device("cpu"):
+        return splits
+    return type(splits)(*(part.to(device) for part in splits))
+
+
 def _build_components(
-    cfg: DictConfig, splits: Any, optimizers: dict[str, OptimizerOptions]
+    cfg: DictConfig,
+    splits: Any,
+    optimizers: dict[str, OptimizerOptions],
+    device: torch.device | None = None,
 ) -> dict[str, Any]:
+    """Model, loss, objectives and trainer of the run, with everything on ``device``.
+
+    The model is initialised and its normalisers fitted on the CPU (the same values on
+    every device), then moved; the loss's coefficient buffers, the twins and the model's
+    optimiser follow it. The meta-policy, its t-Adam state and the batch-order generator
+    stay on the CPU (one small network evaluated once per meta round; its draws are moved
+    to the twins' device).
+    """
+    moved = device is not None and device != torch.device("cpu")
     from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer, per_agent_names
 
     model = build("model", cfg.model)
@@ -366,7 +603,11 @@ def _build_components(
             f"model: does not fit the dataset ({err.args[0].rstrip('.')}); the dataset's "
             f"observation sizes are {sizes}: set the model's observation_dim to them."
         ) from None
+    if moved:
+        model.to(device)
     loss = build("loss", cfg.loss, model)
+    if moved:
+        loss.to(device)  # its coefficient buffers (alpha, beta, ...)
     meta_objective = build("meta_objective", cfg.meta_objective)
     tracked = cfg.get("val_objectives") or {}
     if not hasattr(tracked, "items"):
@@ -453,5 +694,6 @@ def _fit(
         config=config,
         progress=bool(cfg.train.progress),
         callbacks=callbacks,
+        extra_loggers=_extra_loggers(cfg, run_dir),
     )
     return c["model"], history

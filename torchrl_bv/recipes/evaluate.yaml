@@ -19,6 +19,7 @@ include_diverged: false   # also evaluate runs whose results.json records a dive
 overwrite: false          # replace an evaluation.json written with other settings
 progress: true            # a tqdm bar over the episodes
 threads: 1                # torch intra-op threads; 0 keeps torch's default
+device: cpu               # where the world models plan: cpu | cuda | cuda:N | mps | auto (the real environment stays on the CPU)
 
 hydra:
   help:                   # `torchrl-bv evaluate --help`

@@ -67,6 +67,10 @@ eval:                     # final evaluation on the TEST split, written to resul
 resume: false             # continue the run found in the run directory (from its last checkpoint)
 threads: 1                # torch intra-op threads per run; the models are small, so one thread is fastest
                           # (and a sweep runs one run per core); 0 keeps torch's default (all cores)
+device: cpu               # where the data, model, twins and test evaluation live: cpu | cuda | cuda:N | mps | auto
+                          # (auto: cuda if available); cpu by default, so the numbers do not depend on the machine
+logger: csv               # csv | tensorboard | wandb: the CSV logs (logs/train/scalars/, read by report, tune and
+                          # resume) are always written; tensorboard or wandb also receive every scalar
 
 hydra:
   help:                   # `torchrl-bv train --help`
@@ -76,6 +80,7 @@ hydra:
       Example: torchrl-bv train recipe=lunar_lander/spmo_mo meta_objective=open_loop meta_objective.horizon=10 seed=3
     footer: |-            # last lines of the help
       Resume a killed run with the same overrides plus resume=true, or: torchrl-bv train RUN_DIR.
+      Extend a finished run: torchrl-bv train RUN_DIR train.epochs=N (N above its epochs).
       Sweeps: torchrl-bv sweep key=a,b ... (hydra/launcher=local | ray_local | ray | slurm).
   output_subdir: null     # the .hydra/ record is written by the run itself, once it holds the run directory's lock
   job:
@@ -85,7 +90,7 @@ hydra:
       override_dirname:   # the run directory is named after the overrides, so that
         kv_sep: "="       # the same command finds the same run again (resume)
         item_sep: ","     # between overrides in the directory name
-        exclude_keys: [recipe, study, resume, threads, train.progress]  # not part of the name
+        exclude_keys: [recipe, study, resume, threads, train.progress, device, logger]  # not part of the name
   run:
     dir: runs/${hydra:runtime.choices.recipe}/${bv_run_name:${hydra:job.override_dirname}}  # one run
   sweep:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import io
 import math
 import os
@@ -26,7 +27,7 @@ from torchrl_bv.trainers.checkpoint import (
 )
 from torchrl_bv.trainers.errors import CheckpointError
 
-__all__ = ["CHECKPOINT_NAME", "fit", "scalars_dir"]
+__all__ = ["CHECKPOINT_NAME", "missing_logger_package", "fit", "scalars_dir"]
 
 CHECKPOINT_NAME = "last.pt"
 _ENTRIES = ("fingerprint", "epoch", "trainer", "rng", "history")
@@ -51,7 +52,29 @@ def _make_logger(logger: Logger | str | None, log_dir: str | os.PathLike, exp_na
         )
     if logger == "csv":
         return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+    missing = missing_logger_package(logger)
+    if missing is not None:
+        raise ImportError(
+            f"logger={logger!r} needs the {missing} package, which is not installed "
+            f"(pip install {missing})"
+        )
     return get_logger(logger, logger_name=str(log_dir), experiment_name=exp_name)
+
+
+def missing_logger_package(logger: str) -> str | None:
+    """The package a logger type needs when it is not installed, else ``None``.
+
+    ``"tensorboard"`` needs ``tensorboard``, ``"wandb"`` needs ``wandb``; ``"csv"`` needs
+    nothing beyond torchrl.
+
+    Examples:
+        >>> missing_logger_package("csv") is None
+        True
+    """
+    package = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(logger)
+    if package is not None and importlib.util.find_spec(package) is None:
+        return package
+    return None
 
 
 def _step(row: list[str]) -> float:
@@ -98,6 +121,7 @@ def fit(
     config: Mapping[str, Any] | None = None,
     progress: bool = True,
     callbacks: Sequence[Callable[[int, dict[str, float]], None]] = (),
+    extra_loggers: Sequence[Logger | str] = (),
 ) -> list[dict[str, float]]:
     """Trains for ``epochs`` epochs with logging, a progress bar and resumable checkpoints.
 
@@ -151,6 +175,11 @@ def fit(
         progress: show the tqdm bar.
         callbacks: ``f(epoch, stats)`` called after each epoch, before its checkpoint
             (so the RNG state a checkpoint stores includes what the callbacks drew).
+        extra_loggers: more loggers (instances, or ``"csv"``, ``"tensorboard"``,
+            ``"wandb"`` made like ``logger``) that receive every scalar too, e.g.
+            TensorBoard beside the CSV logs. Only ``logger`` is part of the checkpoint
+            and trimmed on resume: after a resume, an extra logger may hold the repeated
+            epochs twice (a new W&B run per launch).
 
     Returns:
         The statistics of every epoch of the run, resumed ones included.
@@ -183,6 +212,8 @@ def fit(
     if not isinstance(resume, bool):
         raise ValueError(f"resume must be a bool, got {resume!r}")
     logger = _make_logger(logger, log_dir, exp_name)
+    extra = [_make_logger(extra_logger, log_dir, exp_name) for extra_logger in extra_loggers]
+    loggers = [lg for lg in (logger, *extra) if lg is not None]
     fingerprint = run_fingerprint(trainer, config)
     ckpt_path = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT_NAME
     history: list[dict[str, float]] = []
@@ -239,10 +270,12 @@ def fit(
         for epoch in bar:
             stats = trainer.train_epoch(train_data, val_data)
             history.append(stats)
-            if logger is not None:
+            for each in loggers:
                 for key, value in stats.items():
                     if key != LOG_KEYS.epoch:
-                        logger.log_scalar(key, value, step=epoch)
+                        each.log_scalar(key, value, step=epoch)
+                if each is not logger:
+                    each.flush()  # TensorBoard's writer would otherwise flush every 2 minutes
             postfix = {f"{n}_bar": stats.get(LOG_KEYS.mean(n), math.nan) for n in names}
             postfix[LOG_KEYS.val_meta] = stats.get(LOG_KEYS.val_meta, math.nan)
             bar.set_postfix({k: f"{v:.4g}" for k, v in postfix.items()}, refresh=False)
