@@ -4,16 +4,21 @@ Order of work (so that nothing half-done looks finished):
 
 0. the run directory's lock is taken for the whole run (a second process is refused);
    temporary files of a killed earlier holder are removed;
-1. checks of the configuration and of the run directory (finished? resumable?);
+1. checks of the configuration (``device``, ``logger`` included) and of the run directory
+   (finished? resumable? extended to a larger ``train.epochs``?);
 2. the dataset: loaded from the cache or ``dataset.path``, collected first when absent;
 3. the episode split and the check that the open-loop horizon fits the validation split;
 4. the components, each built from its ``_target_`` node;
-5. ``config.yaml`` (the resolved configuration) is written: the run has started;
-6. training with :func:`torchrl_bv.trainers.fit` (CSV logs, checkpoints, resume);
-7. evaluation of the final model on the test split, written last as ``results.json``,
-   with the verdict of :func:`~torchrl_bv.experiment.divergence.check_divergence`; a
-   diverged run raises :class:`~torchrl_bv.experiment.errors.RunDivergedError` (exit
-   status 3) after ``results.json`` is written, or only logs it in a sweep.
+5. ``config.yaml`` (the resolved configuration) is written: the run has started; an
+   extension of a finished run records itself there (``continued``) and removes the old
+   ``results.json``, so the run is unfinished until it ends;
+6. training with :func:`torchrl_bv.trainers.fit` (CSV logs, checkpoints, resume), on
+   ``device``, with the ``logger=tensorboard|wandb`` copy of the scalars;
+7. evaluation of the final model on the test split, written last as ``results.json``
+   (with ``test_shift``, ``descriptions`` and ``final_hyperparameters``), with the verdict
+   of :func:`~torchrl_bv.experiment.divergence.check_divergence`; a diverged run is logged
+   as such and raises :class:`~torchrl_bv.experiment.errors.RunDivergedError` (exit status
+   3) after ``results.json`` is written, or only logs it in a sweep.
 
 A failure in steps 1-4 of a fresh run removes the run directory Hydra created, so a
 broken command leaves nothing behind.
