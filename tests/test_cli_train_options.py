@@ -139,6 +139,22 @@ def test_every_component_is_built_on_the_device(compose_train, datasets, meta_de
     assert {t.device.type for s in moved for t in s.values(True, True)} == {"meta"}
     assert train_module._to_device(splits, torch.device("cpu")) is splits  # CPU: untouched
 
+    # One optimisation step of the hot path, and the validation statistics: a meta tensor
+    # meeting a CPU one raises, as a CUDA one would ("... is not on the expected device").
+    batch = trainer.epoch_batches(moved.train)[0]
+    assert batch.device.type == "meta"
+    if cfg.method.meta:
+        hyper = torch.cat([trainer.policy.mean().detach()[None], trainer._draw()])
+        objective, mean, _ = twins.step(batch, twins.prepare(hyper.to(meta_device)))
+    else:
+        nll = -model.agent_log_prob(batch)
+        objective = loss.objective(nll, loss.valid_mask(batch))
+    objective.backward()
+    trainer.optimizer.step()
+    state = [t for s in trainer.optimizer.state.values() for t in s.values()]
+    assert _devices(t for t in state if isinstance(t, torch.Tensor) and t.dim() > 0) == {"meta"}
+    assert c["meta_objective"].column_values(model, moved.validation).device.type == "meta"
+
 
 @pytest.mark.filterwarnings("ignore:for .* copying from a non-meta parameter:UserWarning")
 def test_a_checkpoint_loads_into_a_run_on_another_device(

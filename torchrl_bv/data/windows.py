@@ -31,9 +31,14 @@ __all__ = ["longest_run", "sample_windows", "window_starts"]
 
 
 def _links(data: TensorDictBase) -> torch.Tensor:
-    """``links[i]``: transition i + 1 directly follows transition i in the same episode."""
+    """``links[i]``: transition i + 1 directly follows transition i in the same episode.
+
+    On the CPU whatever the data's device (a no-op for CPU data), so window indices are
+    built, drawn (CPU generators) and returned there: the same windows on every device,
+    and a CPU index selects from data on any device.
+    """
     episode, step = data.get(KEYS.episode), data.get(KEYS.step)
-    return (episode[1:] == episode[:-1]) & (step[1:] == step[:-1] + 1)
+    return ((episode[1:] == episode[:-1]) & (step[1:] == step[:-1] + 1)).cpu()
 
 
 def longest_run(data: TensorDictBase) -> int:
