@@ -54,6 +54,7 @@ class EvaluateRunConfig:
     overwrite: bool = False
     progress: bool = True
     threads: int = 1
+    device: str = "cpu"
 
 
 def register_evaluate_schema() -> None:
