@@ -63,9 +63,9 @@ def sweep_dir(tmp_path, fake_run_factory):
     return root
 
 
-def _row(md, prefix):
+def _row(md, prefix, skip=4):
     line = next(line for line in md.splitlines() if line.startswith(prefix))
-    return [c.strip() for c in line.strip("|").split("|")][4:]
+    return [c.strip() for c in line.strip("|").split("|")][skip:]
 
 
 def test_read_scalar_csv_last_line_wins(tmp_path):
@@ -116,8 +116,10 @@ def test_report_numbers_match_csvs(sweep_dir):
     # The Markdown table shows the same numbers.
     md = (out / "report.md").read_text()
     test_md, val_md = md.split("## Validation")
+    assert val_md.startswith(", mean of the final 5 epochs of each run")
     row = _row(val_md, "| lunar_lander | SPMO+MO | w=1 | 3 |")
-    assert format_stat(stat["mean"], stat["ci95"], 3) == row[0]
+    assert row[0] == "5"  # epochs averaged per run
+    assert format_stat(stat["mean"], stat["ci95"], 3) == row[1]
     t = by_key[("SPMO+MO", "w=1")]["stats"]["test/open_loop_nll_h10"]
     assert t["mean"] == pytest.approx(statistics.fmean(2.0 + 0.3 * s for s in SEEDS))
     assert (
@@ -126,7 +128,7 @@ def test_report_numbers_match_csvs(sweep_dir):
     worst = by_key[("IDMO+MO", "w=0")]["stats"]["val_nll_worst"]
     assert (
         format_stat(worst["mean"], worst["ci95"], 3)
-        == _row(val_md, "| lunar_lander | IDMO+MO | w=0 |")[3]
+        == _row(val_md, "| lunar_lander | IDMO+MO | w=0 |", skip=5)[3]
     )
     expected = statistics.fmean(
         statistics.fmean(3.0 - 0.2 * e + s for e in range(3, 8)) for s in SEEDS
@@ -184,3 +186,166 @@ def test_report_errors(tmp_path, capsys):
     assert main(["report", str(bad)]) == 2
     assert "val_meta.csv:2: expected 'step,value'" in capsys.readouterr().err
     assert np.isfinite(1.0)
+
+
+# ------------------------------------------------- conditions: only seeds are pooled
+
+_BASE = {
+    "model": {"hidden_sizes": [100, 100, 100]},
+    "optimizer": {"_target_": "torchrl_bv.optim.TAdam", "lr": 1e-4},
+    "train": {"epochs": 4, "progress": False},
+    "meta": {"per_agent": False, "optimizer": {"lr": 1e-4}},
+}
+
+
+def _cfg(epochs=4, seed=0, **over):
+    cfg = json.loads(json.dumps(_BASE))
+    cfg["train"]["epochs"] = epochs
+    cfg["split"] = {"seed": seed, "by": "episode"}  # split.seed follows seed, as in train.yaml
+    for dotted, value in over.items():
+        node = cfg
+        *path, last = dotted.split(".")
+        for key in path:
+            node = node.setdefault(key, {})
+        node[last] = value
+    return cfg
+
+
+def _mixed_runs(root, fake_run_factory):
+    """The mix of issue #22.3: runs that differ in more than the seed, in one directory."""
+
+    def run(name, label, seed, epochs=4, alpha=None, **over):
+        values = [1.0 + 0.1 * e + seed for e in range(epochs)]
+        scalars = {"val_meta": values, "val_nll_mean": values}
+        if alpha is not None:
+            scalars["alpha_mean"] = [alpha] * epochs
+        fake_run_factory(
+            root / name,
+            label=label,
+            meta=label.endswith("+MO"),
+            seed=seed,
+            scalars=scalars,
+            test={"nll_mean": float(seed), "nll_worst": 2.0 + seed},
+            extra_cfg=_cfg(epochs, seed, **over),
+        )
+
+    for seed in (0, 1, 2):  # one condition, though they differ in what changes nothing
+        run(
+            f"spmo_mo/s{seed}",
+            "SPMO+MO",
+            seed,
+            alpha=0.6,
+            **{
+                "train.progress": seed == 1,
+                "threads": seed + 1,
+                "resume": seed == 2,
+                "train.checkpoint_every": seed + 1,
+                "dataset.cache_dir": f"/cache/{seed}",
+                "val_objectives": {"w0": {"w": 0.0}} if seed else {},
+            },
+        )
+    run("quick/s0", "SPMO+MO", 0, epochs=20, alpha=0.5)  # a 20-epoch run beside 4-epoch ones
+    run("per_agent/s0", "SPMO+MO", 1, alpha=0.7, **{"meta.per_agent": True})
+    run("idmo_mo/s0", "IDMO+MO", 0, alpha=0.1)
+    run("idmo_mo/s1", "IDMO+MO", 1, alpha=0.4)
+    run(
+        "idmo_big/s0",
+        "IDMO+MO",
+        0,
+        alpha=0.3,
+        **{"model.hidden_sizes": [200, 200], "optimizer._target_": "torch.optim.Adam"},
+    )
+    run("mean_e3/s0", "Mean", 0, epochs=3)  # the same seed at 3 and at 5 epochs
+    run("mean_e5/s0", "Mean", 0, epochs=5)
+    return root
+
+
+def test_report_pools_only_seeds_and_names_what_differs(tmp_path, fake_run_factory):
+    root = _mixed_runs(tmp_path / "mix", fake_run_factory)
+    out = make_report(root, last_epochs=5)
+    summary = json.loads((out / "summary.json").read_text())
+    rows = {s["method"]: (len(s["runs"]), s["stats"]["val_meta"]["n"]) for s in summary}
+    assert rows == {
+        "Mean (train.epochs=3)": (1, 1),
+        "Mean (train.epochs=5)": (1, 1),
+        "IDMO+MO": (2, 2),
+        "IDMO+MO (model.hidden_sizes=[200,200], optimizer=Adam)": (1, 1),
+        "SPMO+MO": (3, 3),
+        "SPMO+MO (meta.per_agent=true)": (1, 1),
+        "SPMO+MO (train.epochs=20)": (1, 1),
+    }
+    md = (out / "report.md").read_text()
+    # the unlabelled conditions' setup, the most common one
+    for shown in ("`train.epochs=4`", "`model.hidden_sizes=[100,100,100]`", "`optimizer=TAdam`"):
+        assert shown in md
+    assert "`meta.per_agent=false (meta-optimised runs)`" in md
+    test_md, val_md = md.split("## Validation")
+    assert (
+        "| lunar_lander | IDMO+MO (model.hidden_sizes=[200,200], optimizer=Adam) | w=0.5 | 1 |"
+        in (test_md)
+    )
+    # the epochs really averaged: 3 for the 3-epoch run, 5 of 20 for the long one
+    assert val_md.startswith(", mean of the final 3-5 epochs of each run")
+    assert _row(val_md, "| lunar_lander | Mean (train.epochs=3) |")[0] == "3"
+    assert _row(val_md, "| lunar_lander | SPMO+MO (train.epochs=20) |")[0] == "5"
+    assert _row(val_md, "| lunar_lander | SPMO+MO | w=0.5 | 3 |")[0] == "4"
+    e3 = next(s for s in summary if s["method"] == "Mean (train.epochs=3)")["stats"]
+    assert e3["val_meta"]["mean"] == pytest.approx(statistics.fmean([1.0, 1.1, 1.2]))
+    # the figures use the conditions' labels
+    assert (out / "test_metrics_lunar_lander.png").is_file()
+
+
+def test_report_refuses_a_seed_twice_in_a_condition(tmp_path, fake_run_factory, capsys):
+    root = tmp_path / "dup"
+    for name, progress in (("a", True), ("b", False)):  # equal but for the progress bar
+        fake_run_factory(
+            root / name,
+            seed=3,
+            scalars={"val_meta": [1.0]},
+            extra_cfg=_cfg(**{"train.progress": progress}),
+        )
+    fake_run_factory(root / "c", seed=3, extra_cfg=_cfg(epochs=5))  # another condition
+    status = main(["report", str(root)])
+    err = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert status == 2
+    assert len(err) == 1 and "Traceback" not in err[0]
+    assert f"{root / 'a'} and {root / 'b'}: two runs of the condition" in err[0]
+    assert "with seed 3" in err[0]
+
+
+def test_bounded_intervals_are_clipped_to_their_range(tmp_path, fake_run_factory):
+    root = tmp_path / "clip"
+    for seed, alpha in ((0, 0.1), (1, 0.4)):  # n = 2: t-quantile 12.706
+        fake_run_factory(
+            root / f"s{seed}",
+            label="IDMO+MO",
+            seed=seed,
+            scalars={"alpha_mean": [alpha], "val_meta": [1.0 + seed]},
+        )
+    out = make_report(root)
+    stat = json.loads((out / "summary.json").read_text())[0]["stats"]["alpha_mean"]
+    half = 12.706 * statistics.stdev([0.1, 0.4]) / math.sqrt(2)  # 1.906: -1.66 to 2.16
+    assert stat["mean"] == pytest.approx(0.25) and stat["ci95"] == pytest.approx(half)
+    assert (stat["ci95_low"], stat["ci95_high"]) == (0.0, 1.0)
+    meta = json.loads((out / "summary.json").read_text())[0]["stats"]["val_meta"]
+    assert meta["ci95_low"] == pytest.approx(1.5 - 12.706 * statistics.stdev([1, 2]) / math.sqrt(2))
+    val_md = (out / "report.md").read_text().split("## Validation")[1]
+    cells = _row(val_md, "| lunar_lander | IDMO+MO |", skip=5)
+    assert cells[0] == "0.25 [0, 1]"  # alpha-bar: clipped, said so
+    assert cells[1] == format_stat(1.5, 12.706 * statistics.stdev([1, 2]) / math.sqrt(2), 2)
+
+
+def test_metric_axis_is_robust_to_outliers():
+    from torchrl_bv.report.figures import _robust_axis
+
+    # the means span -35..22: linear, a half span (28.5) beyond for the ±700 intervals
+    means = [-35.0, -23.0, 22.0]
+    scale, (lo, hi) = _robust_axis(means, [m - 700 for m in means], [m + 700 for m in means])
+    pad = 0.06 * (57.0 + 57.0)
+    assert scale == {"value": "linear"}
+    assert (lo, hi) == pytest.approx((-35.0 - 28.5 - pad, 22.0 + 28.5 + pad))
+    # one mean 1e4 times the median: symmetric log, linear within ±10 (median |mean| 12)
+    means = [8.0, 12.0, 14.0, 1.2e5]
+    scale, (lo, hi) = _robust_axis(means, means, means)
+    assert scale == {"value": "symlog", "linthresh": 10.0}
+    assert lo < 8.0 and hi > 1.2e5

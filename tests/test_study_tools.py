@@ -245,6 +245,32 @@ def test_report_groups_fixed_alpha_runs_by_alpha_and_scores_them_at_any_w(
     assert (out / "branch_share_lunar_lander.png").is_file()
 
 
+def test_grid_compares_a_meta_optimised_method_only_with_its_own_loss(tmp_path, fake_run_factory):
+    root = _grid_runs(tmp_path, fake_run_factory)  # an SPMO grid, SPMO+MO and frozen
+    for seed in (0, 1):  # IDMO+MO at the same w: there is no IDMO grid
+        fake_run_factory(
+            tmp_path / f"idmo/s{seed}",
+            label="IDMO+MO",
+            w=0.25,
+            seed=seed,
+            scalars={"alpha_mean": [0.2] * 3, "val_meta": [9.0] * 3},
+            test={"meta_objective": 9.0},
+        )
+    conditions = summarise(group_runs(find_runs(root)), last_epochs=2)
+    (panel,) = grid_panels(conditions, last_epochs=2)
+    assert [c.method for c, *_ in panel.meta] == ["IDMO+MO", "SPMO+MO", "SPMO+MO frozen"]
+    assert panel.own_grid == [None, "SPMO", "SPMO"]
+    assert [c.method for c in panel.not_compared] == ["IDMO+MO"]
+    text = (make_report(root, last_epochs=2) / "report.md").read_text()
+    grid_md = text.split("## Grid search")[1].split("## Figures")[0]
+    assert "| IDMO+MO |" not in grid_md  # not a row beside the SPMO grid
+    assert "| SPMO+MO | 2 | 0.6 ± 0 |" in grid_md
+    assert (
+        "Not compared (no fixed-alpha grid of their own loss and settings in this report): IDMO+MO."
+        in grid_md
+    )
+
+
 def test_default_meta_lr_is_the_recipes():
     from importlib.resources import files
 

@@ -1,8 +1,11 @@
 """Reports of runs and sweeps: PNG figures and a Markdown table (``torchrl-bv report``).
 
 :func:`make_report` reads every run below a directory (its ``config.yaml``, the torchrl
-``CSVLogger`` scalars in ``logs/`` and ``results.json``), groups the runs by
-(environment, method, meta-objective setting), and writes into ``OUT``:
+``CSVLogger`` scalars in ``logs/`` and ``results.json``), groups the runs into conditions
+(:func:`~torchrl_bv.report.summary.group_runs`: environment, method, meta-objective setting
+and every other setting of ``config.yaml`` but the seed and those of
+:data:`~torchrl_bv.report.runs.NOT_THE_EXPERIMENT`, so that only seeds are pooled; a
+seed twice in a condition is refused), and writes into ``OUT``:
 
 - ``alpha_vs_w_<env>.png``: learned alpha-bar versus w, mean and 95% CI over seeds;
 - ``boxplots_<env>_<setting>.png``: final-epoch validation meta-objective, mean and worst NLL;
@@ -37,13 +40,16 @@ from torchrl_bv.report.figures import (
 )
 from torchrl_bv.report.grid import grid_figure, grid_panels, grid_table
 from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
-from torchrl_bv.report.stats import mean_ci95
+from torchrl_bv.report.stats import ci_interval, mean_ci95
 from torchrl_bv.report.summary import (
+    BOUNDS,
     TEST_METRICS,
     VALIDATION_METRICS,
     Condition,
+    final_epochs,
     group_runs,
     markdown_table,
+    reference_settings,
     summarise,
 )
 
@@ -70,6 +76,17 @@ _FIGURE_PREFIXES = (
 
 def _json_number(x: float) -> float | None:
     return None if math.isnan(x) else x
+
+
+def _json_stat(key: str, mean: float, half: float, n: int) -> dict:
+    lo, hi = ci_interval(mean, half, BOUNDS.get(key)) if not math.isnan(half) else (math.nan,) * 2
+    return {
+        "mean": _json_number(mean),
+        "ci95": _json_number(half),
+        "n": n,
+        "ci95_low": _json_number(lo),
+        "ci95_high": _json_number(hi),
+    }
 
 
 def make_report(
@@ -118,9 +135,16 @@ def make_report(
         ) from None
     for stale in (p for prefix in _FIGURE_PREFIXES for p in out.glob(f"{prefix}_*.png")):
         stale.unlink()  # figures of an earlier report of this directory
+    # Grouped with the diverged runs, so that a seed twice in a condition is refused either way.
+    grouped = group_runs(runs)
+    label_of = {r.path: c.label for c in grouped for r in c.runs}
     diverged = [r for r in runs if r.divergence is not None]
-    conditions = summarise(group_runs(r for r in runs if r.divergence is None), last_epochs)
+    for cond in grouped:
+        cond.runs = [r for r in cond.runs if r.divergence is None]
+    conditions = summarise([c for c in grouped if c.runs], last_epochs)
     test_keys = [(title, "test/" + key) for title, key in TEST_METRICS]
+    kept = [r for c in conditions for r in c.runs]
+    epochs = final_epochs(kept, last_epochs)
 
     panels = grid_panels(conditions, last_epochs)
     figures = [
@@ -132,31 +156,50 @@ def make_report(
         *branch_shares(conditions, out, last_epochs),
     ]
     finished = sum(r.results is not None for r in runs)
+    references = reference_settings(conditions)
     lines = [
         f"# torchrl-bv report: {directory}",
         "",
         f"{len(runs)} runs ({finished} finished, {len(diverged)} diverged) in "
         f"{len(conditions)} conditions. Cells are the mean over seeds ± the half-width of its "
-        "95% confidence interval (Student t); NLL in nats."
+        "95% confidence interval (Student t); NLL in nats. An interval of a quantity in "
+        "[0, 1] (alpha-bar, a share) is clipped to it, and written [low, high] where it was."
         + (
             " Diverged runs are left out of the tables and figures, see the end."
             if diverged
             else ""
         ),
         "",
+        *(
+            [
+                "A condition pools the seeds of one experiment: runs whose configs differ in "
+                "anything but the seed and what does not change the experiment are "
+                "conditions of their own. The settings in parentheses after a method are "
+                "those in which it differs from most runs; the others ran with "
+                + "; ".join(
+                    f"{env}: " + ", ".join(f"`{s}`" for s in shown)
+                    for env, shown in references.items()
+                )
+                + ".",
+                "",
+            ]
+            if references
+            else []
+        ),
         "## Test split (final model, results.json)",
         "",
         markdown_table(conditions, test_keys),
-        f"## Validation, mean of the final {last_epochs} epochs of each run",
+        f"## Validation, mean of the {epochs} of each run",
         "",
-        markdown_table(conditions, VALIDATION_METRICS),
+        markdown_table(conditions, VALIDATION_METRICS, last_epochs=last_epochs),
         *(
             [
                 "## Grid search over fixed alpha against the meta-optimiser",
                 "",
                 "Fixed-alpha runs scored under the meta-objective of the meta-optimised runs "
-                f"(validation: mean of the final {last_epochs} epochs; test: final model), "
-                "mean ± 95% CI over seeds; lower is better.",
+                f"(validation: mean of the {epochs}; test: final model), "
+                "mean ± 95% CI over seeds; lower is better. A meta-optimised condition is "
+                "compared only with the grid of its own loss and settings.",
                 "",
                 *[grid_table(panel, last_epochs) for panel in panels],
             ]
@@ -176,10 +219,10 @@ def make_report(
             "(reference NLL of the training targets' Gaussian + 10 nats per target dimension), "
             "or a non-finite metric:",
             "",
-            "| run | method | seed | reason |",
+            "| run | condition | seed | reason |",
             "|---|---|---|---|",
             *[
-                f"| {r.path} | {r.method} ({r.setting}) | {r.seed} | {r.divergence['reason']} |"
+                f"| {r.path} | {label_of[r.path]} | {r.seed} | {r.divergence['reason']} |"
                 for r in diverged
             ],
             "",
@@ -192,10 +235,8 @@ def make_report(
             "method": c.method,
             "setting": c.setting,
             "runs": [str(r.path) for r in c.runs],
-            "stats": {
-                k: {"mean": _json_number(m), "ci95": _json_number(h), "n": n}
-                for k, (m, h, n) in c.stats.items()
-            },
+            "variant": c.variant,
+            "stats": {k: _json_stat(k, *stat) for k, stat in c.stats.items()},
         }
         for c in conditions
     ]

@@ -12,11 +12,17 @@ For every meta-objective setting that meta-optimised runs used (``w=0.5``, ``H=1
 the meta-optimised conditions trained for it; :func:`grid_figure` draws validation and test
 objective against the fixed alpha with the learned alpha-bar and its objective marked, and
 :func:`grid_table` writes the same numbers as Markdown.
+
+A meta-optimised condition is compared only with the grid of its own loss and settings
+(:attr:`~torchrl_bv.report.runs.RunRecord.grid_signature`: SPMO+MO with the SPMO grid of
+the same model, data and budget, IDMO+MO with an IDMO grid); without one it is not drawn,
+and the figure and table say so.
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,8 +34,10 @@ from matplotlib.figure import Figure
 from torchrl_bv.names import LOG_KEYS, TEST_META_OBJECTIVE
 from torchrl_bv.report.figures import _save, _slug
 from torchrl_bv.report.runs import RunRecord
-from torchrl_bv.report.stats import mean_ci95
-from torchrl_bv.report.summary import Condition, format_stat
+from torchrl_bv.report.stats import ci_interval, mean_ci95
+from torchrl_bv.report.summary import Condition, final_epochs, format_stat
+
+_UNIT = (0.0, 1.0)  # alpha and alpha-bar: their intervals are clipped to it
 
 __all__ = ["GridPanel", "grid_figure", "grid_panels", "grid_table", "objective_key", "score"]
 
@@ -115,9 +123,12 @@ class GridPanel:
         env: environment id.
         setting: the meta-objective label (``w=0.5``, ``H=10``).
         key: its :func:`objective_key`.
-        grid: fixed-alpha family -> ``[(alpha, val stats, test stats, runs)]`` sorted by alpha,
-            stats being ``(mean, ci95, n)`` over seeds.
+        grid: fixed-alpha grid name (the family, with its variant: ``SPMO``) ->
+            ``[(alpha, val stats, test stats, runs)]`` sorted by alpha, stats being
+            ``(mean, ci95, n)`` over seeds.
         meta: ``[(condition, alpha-bar stats, val stats, test stats)]``.
+        own_grid: for each entry of ``meta``, the name of the grid of its own loss and
+            settings, or None when the panel has none (then it is not compared).
     """
 
     env: str
@@ -125,6 +136,17 @@ class GridPanel:
     key: Key
     grid: dict[str, list[tuple[float, tuple, tuple, list[RunRecord]]]] = field(default_factory=dict)
     meta: list[tuple[Condition, tuple, tuple, tuple]] = field(default_factory=list)
+    own_grid: list[str | None] = field(default_factory=list)
+
+    @property
+    def compared(self) -> list[tuple[str, tuple[Condition, tuple, tuple, tuple]]]:
+        """``(grid name, meta entry)`` of the meta-optimised conditions that have a grid."""
+        return [(g, m) for g, m in zip(self.own_grid, self.meta) if g is not None]
+
+    @property
+    def not_compared(self) -> list[Condition]:
+        """The meta-optimised conditions without a grid of their own loss and settings."""
+        return [m[0] for g, m in zip(self.own_grid, self.meta) if g is None]
 
 
 def _alpha_bar(run: RunRecord, last_epochs: int) -> float:
@@ -150,6 +172,7 @@ def grid_panels(conditions: Sequence[Condition], last_epochs: int = 5) -> list[G
             )
     for (env, key), panel in panels.items():
         families: dict[str, list] = defaultdict(list)
+        signatures: dict[tuple, str] = {}
         for cond in conditions:
             if cond.env != env or cond.alpha is None:
                 continue
@@ -157,8 +180,10 @@ def grid_panels(conditions: Sequence[Condition], last_epochs: int = 5) -> list[G
             if all(math.isnan(v) for v in val):
                 continue
             test = [score(r, key, "test", last_epochs) for r in cond.runs]
-            families[cond.family].append((cond.alpha, mean_ci95(val), mean_ci95(test), cond.runs))
+            name = signatures.setdefault(cond.runs[0].grid_signature, cond.grid_name)
+            families[name].append((cond.alpha, mean_ci95(val), mean_ci95(test), cond.runs))
         panel.grid = {f: sorted(points, key=lambda p: p[0]) for f, points in families.items()}
+        panel.own_grid = [signatures.get(cond.runs[0].grid_signature) for cond, *_ in panel.meta]
     return [p for _, p in sorted(panels.items(), key=lambda kv: kv[0]) if p.grid]
 
 
@@ -175,10 +200,31 @@ def best_alpha_per_seed(
     return dict(sorted(best.items()))
 
 
+def _not_compared_text(panel: GridPanel, what: str) -> str:
+    names = ", ".join(c.method for c in panel.not_compared)
+    return f"{what} (no fixed-alpha grid of their own loss and settings in this report): {names}"
+
+
+def _seeds(counts: Sequence[int]) -> str:
+    lo, hi = min(counts), max(counts)
+    n = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    return f"{n} seed" if n == "1" else f"{n} seeds"
+
+
 def grid_figure(panel: GridPanel, out_dir: Path, last_epochs: int) -> Path:
-    """Validation and test objective against fixed alpha, the learned alpha-bar marked."""
-    fig = Figure(figsize=(11.0, 4.6))
+    """Validation and test objective against fixed alpha, the learned alpha-bar marked.
+
+    Each meta-optimised condition is marked in the colour of the grid of its own loss and
+    settings; one without such a grid is not drawn (the caption names it).
+    """
+    fig = Figure(figsize=(11.0, 4.8))
     axes = fig.subplots(1, 2)
+    colours = {name: f"C{i % 10}" for i, name in enumerate(sorted(panel.grid))}
+    used = final_epochs(
+        [r for points in panel.grid.values() for p in points for r in p[3]]
+        + [r for _, (cond, *_) in panel.compared for r in cond.runs],
+        last_epochs,
+    )
     for ax, split, idx in ((axes[0], "validation", 1), (axes[1], "test", 2)):
         values = []
         for family, points in sorted(panel.grid.items()):
@@ -187,7 +233,11 @@ def grid_figure(panel: GridPanel, out_dir: Path, last_epochs: int) -> Path:
             half = [0.0 if math.isnan(p[idx][1]) else p[idx][1] for p in points]
             n = sorted({p[idx][2] for p in points})
             line = ax.plot(
-                xs, means, marker="o", label=f"{family}, fixed alpha ({n[0]}-{n[-1]} seeds)"
+                xs,
+                means,
+                marker="o",
+                color=colours[family],
+                label=f"{family}, fixed alpha ({_seeds(n)})",
             )[0]
             ax.fill_between(
                 xs,
@@ -197,29 +247,28 @@ def grid_figure(panel: GridPanel, out_dir: Path, last_epochs: int) -> Path:
                 alpha=0.2,
             )
             values += [m for m in means if math.isfinite(m)]
-        for k, (cond, alpha_bar, val, test) in enumerate(panel.meta):
+        for k, (family, (cond, alpha_bar, val, test)) in enumerate(panel.compared):
             stat = val if idx == 1 else test
             if not (math.isfinite(alpha_bar[0]) and math.isfinite(stat[0])):
                 continue
+            lo, hi = ci_interval(alpha_bar[0], alpha_bar[1], _UNIT)
             ax.errorbar(
                 alpha_bar[0],
                 stat[0],
-                xerr=0.0 if math.isnan(alpha_bar[1]) else alpha_bar[1],
+                xerr=[[alpha_bar[0] - lo], [hi - alpha_bar[0]]],
                 yerr=0.0 if math.isnan(stat[1]) else stat[1],
                 fmt="*^sDvP"[k % 6],
                 markersize=11,
                 capsize=4,
-                color=f"C{(k + 3) % 10}",
-                label=f"{cond.method}: alpha-bar, {cond.runs and len(cond.runs)} seeds",
+                color=colours[family],
+                markeredgecolor="black",
+                label=f"{cond.method}: alpha-bar, {_seeds([len(cond.runs)])}",
             )
             values.append(stat[0])
         ax.set_xlim(-0.05, 1.05)
         ax.set_xlabel("alpha (fixed) or alpha-bar (learned, final epochs), unitless")
         ax.set_ylabel(f"{split} meta-objective {panel.setting}, NLL (nats)")
-        ax.set_title(
-            f"{split} split"
-            + (f" (mean of final {last_epochs} epochs)" if idx == 1 else " (final model)")
-        )
+        ax.set_title(f"{split} split" + (f" (mean of {used})" if idx == 1 else " (final model)"))
         if values and min(values) > 0 and max(values) / min(values) > 30:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
@@ -228,16 +277,23 @@ def grid_figure(panel: GridPanel, out_dir: Path, last_epochs: int) -> Path:
             title="lines/bands, bars: mean, 95% CI over seeds",
             title_fontsize="small",
         )
-    fig.suptitle(
+    title = (
         f"{panel.env}: grid search over alpha against the meta-optimiser, "
         f"meta-objective {panel.setting} (lower is better)"
     )
+    if panel.not_compared:
+        title += "\n" + textwrap.fill(_not_compared_text(panel, "Not drawn"), 110)
+    fig.suptitle(title)
     fig.tight_layout()
     return _save(fig, out_dir / f"grid_{_slug(panel.env)}_{_slug(panel.setting)}.png")
 
 
 def grid_table(panel: GridPanel, last_epochs: int) -> str:
-    """The panel as Markdown: one row per fixed alpha and per meta-optimised condition."""
+    """The panel as Markdown: one row per fixed alpha and per meta-optimised condition.
+
+    Each grid is followed by the meta-optimised conditions of its loss and settings; those
+    without a grid are named below the table.
+    """
     lines = [
         f"### {panel.env}, meta-objective {panel.setting}",
         "",
@@ -255,7 +311,16 @@ def grid_table(panel: GridPanel, last_epochs: int) -> str:
                 f"| {family} grid's best alpha per seed | {len(best)} | {per_seed} | "
                 f"{format_stat(*mean_ci95([v for _, v in best.values()]))} | |"
             )
-    for cond, alpha_bar, val, test in panel.meta:
-        cells = [cond.method, str(val[2]), format_stat(*alpha_bar), format_stat(*val)]
-        lines.append("| " + " | ".join([*cells, format_stat(*test)]) + " |")
+        for own, (cond, alpha_bar, val, test) in panel.compared:
+            if own != family:
+                continue
+            cells = [
+                cond.method,
+                str(val[2]),
+                format_stat(*alpha_bar, bounds=_UNIT),
+                format_stat(*val),
+            ]
+            lines.append("| " + " | ".join([*cells, format_stat(*test)]) + " |")
+    if panel.not_compared:
+        lines += ["", _not_compared_text(panel, "Not compared") + "."]
     return "\n".join(lines) + "\n"

@@ -14,10 +14,97 @@ from omegaconf import OmegaConf
 from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.experiment.rundir import CONFIG_FILE, LOGS_DIR, RESULTS_FILE
 
-__all__ = ["DEFAULT_META_LR", "RunRecord", "find_runs", "load_run", "read_scalar_csv"]
+__all__ = [
+    "DEFAULT_META_LR",
+    "NOT_THE_EXPERIMENT",
+    "RunRecord",
+    "experiment_settings",
+    "find_runs",
+    "load_run",
+    "read_scalar_csv",
+]
 
 # The recipes' meta lr (train.yaml): runs at another value form conditions of their own.
 DEFAULT_META_LR = 1.0e-4
+
+# Keys of a run's config.yaml (dotted, a key covers the node below it) that do not change
+# the experiment, so runs that differ only in them are pooled as seeds of one condition.
+# Every other key is part of the condition, see :func:`experiment_settings`.
+NOT_THE_EXPERIMENT: tuple[str, ...] = (
+    "seed",  # what a condition pools over
+    "resume",  # continuing a killed run reproduces the uninterrupted one
+    "threads",  # torch intra-op threads: speed only
+    "train.progress",  # the progress bar
+    "train.checkpoint_every",  # how often training state is saved (a resumed run is the same)
+    "dataset.cache_dir",  # where a collected dataset is cached: its name holds what made it
+    "dataset.keyboard",  # the window of `collect ... operator=keyboard`, unused by train
+    "val_objectives",  # extra validation scores, logged only (own seeds, no training effect)
+)
+# There is no logger choice in the config (the CSV logger is fixed) and no output path: the
+# run directory is Hydra's, outside config.yaml. ``split.seed`` follows ``seed`` unless
+# overridden: it is left out when equal to the run's seed. Keys the run does not use are
+# left out too: ``meta.*`` of a fixed-alpha run, and of a meta-optimised run the loss
+# coefficients its meta-policy draws (``loss.alpha``, or the names of ``meta.policy.ranges``).
+
+
+def _hashable(value: Any) -> Any:
+    if isinstance(value, list | tuple):
+        return tuple(_hashable(v) for v in value)
+    if isinstance(value, dict):
+        return tuple(sorted((str(k), _hashable(v)) for k, v in value.items()))
+    return value
+
+
+def _flatten(node: Any, prefix: str, out: dict[str, Any]) -> None:
+    if isinstance(node, dict) and node:
+        for key, value in node.items():
+            _flatten(value, f"{prefix}.{key}" if prefix else str(key), out)
+    elif prefix:
+        out[prefix] = _hashable(node)
+
+
+def _drawn_coefficients(cfg: dict[str, Any]) -> list[str]:
+    """The loss coefficients a meta-optimised run draws from its meta-policy."""
+    ranges = ((cfg.get("meta") or {}).get("policy") or {}).get("ranges")
+    return [str(k) for k in ranges] if isinstance(ranges, dict) and ranges else ["alpha"]
+
+
+def experiment_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What defines a run's experiment: its config, flattened, minus the seed and the rest.
+
+    Args:
+        cfg (dict): the run's resolved ``config.yaml`` as a plain container.
+
+    Returns:
+        dotted key -> value (lists as tuples), without the keys of
+        :data:`NOT_THE_EXPERIMENT`, ``split.seed`` when it equals ``seed``, and the keys the
+        run does not use (``meta.*`` of a fixed-alpha run, the drawn loss coefficients of a
+        meta-optimised one). Two runs are seeds of one condition when these are equal.
+
+    Examples:
+        >>> cfg = {"seed": 3, "split": {"seed": 3, "by": "episode"}, "train": {"epochs": 5,
+        ...        "progress": False}, "method": {"meta": False}, "meta": {"per_agent": True},
+        ...        "model": {"hidden_sizes": [200, 200]}}
+        >>> for key, value in sorted(experiment_settings(cfg).items()):  # no seed, split.seed,
+        ...     print(key, value)  # progress bar nor meta (a fixed-alpha run)
+        method.meta False
+        model.hidden_sizes (200, 200)
+        split.by episode
+        train.epochs 5
+    """
+    flat: dict[str, Any] = {}
+    _flatten(cfg, "", flat)
+    meta = bool((cfg.get("method") or {}).get("meta"))
+    unused = list(NOT_THE_EXPERIMENT)
+    if meta:
+        unused += [f"loss.{name}" for name in _drawn_coefficients(cfg)]
+    else:
+        unused.append("meta")
+    if "split.seed" in flat and "seed" in flat and flat["split.seed"] == flat["seed"]:
+        unused.append("split.seed")
+    return {
+        k: v for k, v in flat.items() if not any(k == u or k.startswith(u + ".") for u in unused)
+    }
 
 
 def read_scalar_csv(path: str | Path) -> dict[int, float]:
@@ -77,6 +164,8 @@ class RunRecord:
         family (str): the recipe's method label (``SPMO``, ``SPMO+MO``).
         alpha (float or None): the fixed alpha of a fixed-alpha run of a loss that has one.
         val_objectives (dict): the run's tracked validation objectives (config nodes).
+        settings (dict): :func:`experiment_settings` of its config: runs with equal
+            settings (and environment, method and meta-objective) are one condition.
     """
 
     path: Path
@@ -91,9 +180,47 @@ class RunRecord:
     family: str = ""
     alpha: float | None = None
     val_objectives: dict[str, dict[str, Any]] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.family = self.family or self.method
+
+    def applies(self, key: str) -> bool:
+        """Whether a settings key means something for this run (``meta.*`` only with meta)."""
+        if key == "meta" or key.startswith("meta."):
+            return self.meta
+        if self.meta and key.startswith("loss."):
+            return key.split(".")[1] not in self.drawn_coefficients
+        return True
+
+    @property
+    def drawn_coefficients(self) -> list[str]:
+        """Loss coefficients drawn by the meta-policy of a meta-optimised run (else [])."""
+        names = {k.split(".")[3] for k in self.settings if k.startswith("meta.policy.ranges.")}
+        return sorted(names) if names else (["alpha"] if self.meta else [])
+
+    @property
+    def grid_signature(self) -> tuple:
+        """The settings a fixed-alpha grid and a meta-optimised run must share to be compared.
+
+        Everything but the meta-optimisation (``method.label``, ``method.meta``, ``meta.*``),
+        the meta-objective (a grid is scored under any) and the loss coefficients the grid
+        varies or the meta-policy draws: the same loss, model, data and training budget.
+        """
+        skip = ("method.label", "method.meta", "meta.", "meta_objective.")
+        drawn = {f"loss.{c}" for c in (self.drawn_coefficients or ["alpha"])}
+        return tuple(
+            sorted(
+                (k, v)
+                for k, v in self.settings.items()
+                if not k.startswith(skip) and k not in drawn
+            )
+        )
+
+    @property
+    def logged_epochs(self) -> int:
+        """The number of epochs the run logged (its longest scalar series)."""
+        return max((len(series) for series in self.scalars.values()), default=0)
 
     @property
     def w(self) -> float | None:
@@ -155,6 +282,7 @@ def load_run(path: str | Path) -> RunRecord:
             family=family,
             alpha=alpha,
             val_objectives={str(k): dict(v) for k, v in (cfg.get("val_objectives") or {}).items()},
+            settings=experiment_settings(cfg),
         )
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise RunDirectoryError(f"{cfg_file}: not a torchrl-bv run config ({err}).") from None

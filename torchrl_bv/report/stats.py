@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-__all__ = ["mean_ci95", "t_quantile_975"]
+__all__ = ["ci_interval", "mean_ci95", "t_quantile_975"]
 
 # Two-sided 95% quantiles t_{0.975, df} for df = 1..30 (standard tables).
 _T975 = (
@@ -54,3 +54,29 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float, int]:
         return mean, math.nan, n
     var = sum((x - mean) ** 2 for x in xs) / (n - 1)
     return mean, t_quantile_975(n - 1) * math.sqrt(var / n), n
+
+
+def ci_interval(
+    mean: float, half: float, bounds: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """The interval ``mean ± half``, clipped to ``bounds``, the valid range of the quantity.
+
+    A Student-t interval over few seeds can run far outside the range of a bounded
+    quantity (with n = 2 the quantile is 12.7): alpha-bar, a share or a rate is in [0, 1],
+    so the part outside it is cut off. Without a half-width (one seed) it is
+    ``(mean, mean)``.
+
+    Examples:
+        >>> ci_interval(0.25, 2.99, (0.0, 1.0))
+        (0.0, 1.0)
+        >>> ci_interval(0.5, 0.1)
+        (0.4, 0.6)
+        >>> ci_interval(2.0, float("nan"))
+        (2.0, 2.0)
+    """
+    if math.isnan(half):
+        return mean, mean
+    lo, hi = mean - half, mean + half
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return lo, hi
