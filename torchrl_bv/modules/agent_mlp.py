@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
 import torch
 from torch import nn
+
+from torchrl_bv.modules.stacking import check_num_learners, repeat_learners
 
 
 class AgentMLP(nn.Module):
@@ -91,6 +94,39 @@ class AgentMLP(nn.Module):
             bound = 1.0 / math.sqrt(weight.shape[-2])
             weight.uniform_(-bound, bound)
             bias.uniform_(-bound, bound)
+
+    @torch.no_grad()
+    def stacked(self, num_learners: int) -> AgentMLP:
+        """``num_learners`` copies of this network as one network of ``T A`` agents.
+
+        Learner-major (``torchrl_bv.modules.stacking``): agent ``t A + a`` of the copy holds
+        agent ``a``'s weights (``A = 1`` without an agent dimension). The activations and
+        every other attribute are deep copies; the weights are new parameters.
+
+        Examples:
+            >>> net = AgentMLP(3, 2, hidden_sizes=(8,))
+            >>> twins = net.stacked(2)
+            >>> twins.n_agents, tuple(twins.weights[0].shape), tuple(twins.biases[0].shape)
+            (2, (2, 3, 8), (2, 1, 8))
+            >>> x = torch.randn(5, 3)
+            >>> torch.allclose(twins(torch.stack([x, x], 1))[:, 1], net(x))
+            True
+        """
+        num_learners = check_num_learners(num_learners)
+        agents = self.n_agents is not None
+        stacked = copy.deepcopy(self)
+        stacked.n_agents = num_learners * (self.n_agents if agents else 1)
+
+        def repeat(t: torch.Tensor) -> nn.Parameter:
+            value = repeat_learners(t.detach(), num_learners, agents=agents)
+            return nn.Parameter(value.clone(memory_format=torch.contiguous_format))
+
+        stacked.weights = nn.ParameterList(repeat(w) for w in self.weights)
+        # a single network's bias [out] becomes the agents' [T, 1, out]
+        stacked.biases = nn.ParameterList(
+            repeat(b if agents else b.unsqueeze(0)) for b in self.biases
+        )
+        return stacked
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Evaluates the network on ``x`` of shape ``[*B, in]`` (or ``[*B, A, in]``)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -17,6 +18,7 @@ from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
 from torchrl_bv.modules.agent_mlp import AgentMLP
 from torchrl_bv.modules.normalizer import Normalizer
+from torchrl_bv.modules.stacking import check_num_learners, check_stacked, repeat_learners
 
 
 class GaussianWorldModel(TensorDictModuleBase):
@@ -439,6 +441,61 @@ class GaussianWorldModel(TensorDictModuleBase):
     def num_columns(self) -> int:
         """Number ``M`` of columns of :meth:`agent_log_prob`."""
         return 1 if self.n_agents is None else self.n_agents
+
+    # ------------------------------------------------------------- stacking
+    @torch.no_grad()
+    def stacked(self, num_learners: int) -> GaussianWorldModel:
+        """``num_learners`` copies of this model as one agent-batched model.
+
+        The copy has ``T A`` agents (``A = num_columns``, ``T = num_learners``),
+        learner-major: learner ``t`` owns agents ``t A .. t A + A - 1`` (for a single agent,
+        agent ``t``), each with the weights and normalisation statistics of this model's
+        agent, so ``T`` learners train with one batched matrix product per layer (the
+        twins of :class:`~torchrl_bv.meta.TwinMetaOptimizer`). Everything else is a deep
+        copy of this model (its constructor options, keys and activations included), so a
+        new option is kept by construction. Its inputs are every learner's inputs side by
+        side, ``[*B, T A, D]`` (:meth:`repeat_for_learners`). A subclass that adds
+        parameters or buffers must override this method (a :class:`NotImplementedError`
+        names the first one it cannot stack).
+
+        Examples:
+            >>> model = GaussianWorldModel(3, 1, hidden_sizes=(8,))
+            >>> twins = model.stacked(2)
+            >>> twins.n_agents, twins.num_columns
+            (2, 2)
+            >>> obs, act, nxt = torch.randn(5, 3), torch.randn(5, 1), torch.randn(5, 3)
+            >>> per_learner = twins.log_prob(
+            ...     *(model.repeat_for_learners(x, 2, dim=1) for x in (obs, act, nxt)))
+            >>> per_learner.shape  # [*B, T A]
+            torch.Size([5, 2])
+            >>> torch.allclose(per_learner[:, 1:], model.log_prob(obs, act, nxt))
+            True
+        """
+        num_learners = check_num_learners(num_learners)
+        stacked = copy.deepcopy(self)
+        stacked.n_agents = num_learners * self.num_columns
+        stacked.net = self.net.stacked(num_learners)
+        agents = self.n_agents is not None
+        for name in ("input_normalizer", "target_normalizer"):
+            setattr(stacked, name, getattr(self, name).stacked(num_learners, agents=agents))
+        check_stacked(
+            stacked,
+            (stacked.net, stacked.input_normalizer, stacked.target_normalizer),
+            type(self),
+        )
+        return stacked
+
+    def repeat_for_learners(self, x: torch.Tensor, num_learners: int, dim: int) -> torch.Tensor:
+        """An input of this model for every learner of :meth:`stacked` (learner-major).
+
+        Args:
+            x: an observation, action or next observation of this model, ``[*B, D]`` or
+                ``[*B, A, D]`` (or a per-agent statistic such as a normaliser's ``loc``).
+            num_learners: ``T``, as given to :meth:`stacked`.
+            dim: the number of batch dimensions ``len(B)`` (>= 0): where the agent dimension
+                is, or where a single agent's learner dimension is inserted.
+        """
+        return repeat_learners(x, num_learners, agents=self.n_agents is not None, dim=dim)
 
     @torch.no_grad()
     def fit_normalizer(self, tensordict: TensorDictBase) -> GaussianWorldModel:

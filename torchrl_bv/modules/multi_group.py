@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 
 import torch
@@ -11,6 +12,7 @@ from torch import nn
 from torch.distributions import Independent
 
 from torchrl_bv.modules.gaussian_world_model import GaussianWorldModel
+from torchrl_bv.modules.stacking import check_num_learners, check_stacked
 
 
 class MultiGroupWorldModel(TensorDictModuleBase):
@@ -101,6 +103,27 @@ class MultiGroupWorldModel(TensorDictModuleBase):
     def num_columns(self) -> int:
         """Total number ``M`` of columns."""
         return sum(m.num_columns for m in self.groups.values())
+
+    def stacked(self, num_learners: int) -> MultiGroupWorldModel:
+        """``num_learners`` copies of this model: every group :meth:`~GaussianWorldModel.stacked`.
+
+        Group ``g`` of ``A_g`` agents becomes ``T A_g`` agents, learner ``t`` owning agents
+        ``t A_g .. t A_g + A_g - 1`` of every group; the rest is a deep copy.
+
+        Examples:
+            >>> model = MultiGroupWorldModel({
+            ...     "adversary": GaussianWorldModel(4, 5, group="adversary", n_agents=2),
+            ...     "agent": GaussianWorldModel(3, 5, group="agent", n_agents=1)})
+            >>> [m.n_agents for m in model.stacked(3).submodels()]
+            [6, 3]
+        """
+        num_learners = check_num_learners(num_learners)
+        stacked = copy.deepcopy(self)
+        stacked.groups = nn.ModuleDict(
+            {name: model.stacked(num_learners) for name, model in self.groups.items()}
+        )
+        check_stacked(stacked, (stacked.groups,), type(self))
+        return stacked
 
     def fit_normalizer(self, tensordict: TensorDictBase) -> MultiGroupWorldModel:
         """Fits every group's normalisers on ``tensordict``; returns ``self``."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from torchrl_bv.modules.stacking import check_num_learners, repeat_learners
+
 
 class Normalizer(nn.Module):
     """Feature-wise ``(x - loc) / scale`` with statistics fitted from data.
@@ -96,6 +98,31 @@ class Normalizer(nn.Module):
         std = var.sqrt()
         scale = torch.where(std < self.eps, torch.ones_like(std), std)
         return self.set_statistics(mean.to(self.loc.dtype), scale.to(self.scale.dtype))
+
+    @torch.no_grad()
+    def stacked(self, num_learners: int, *, agents: bool) -> Normalizer:
+        """The statistics for ``num_learners`` learners, learner-major (a new normaliser).
+
+        Args:
+            num_learners: learners ``T`` of the stack.
+
+        Keyword Args:
+            agents: the statistics' leading dimension is an agent dimension ``A`` (it becomes
+                ``T A``); else a learner dimension ``T`` is added.
+
+        Examples:
+            >>> norm = Normalizer((2,)).set_statistics(torch.tensor([1.0, 2.0]), torch.ones(2))
+            >>> norm.stacked(2, agents=False).loc
+            tensor([[1., 2.],
+                    [1., 2.]])
+        """
+        num_learners = check_num_learners(num_learners)
+        loc, scale = (
+            repeat_learners(t, num_learners, agents=agents) for t in (self.loc, self.scale)
+        )
+        stacked = Normalizer(tuple(loc.shape), eps=self.eps)
+        stacked.to(device=self.loc.device, dtype=self.loc.dtype)
+        return stacked.set_statistics(loc, scale)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Normalises ``x``."""
