@@ -2,6 +2,7 @@
 decisions, per-agent t-Adam learners, and the loss holding the alpha in use."""
 
 import copy
+import math
 
 import pytest
 import torch
@@ -205,3 +206,23 @@ def test_per_agent_agent_without_a_valid_validation_sample_keeps_its_base_twin()
     assert any(bool(p.grad.abs().sum() > 0) for p in twins.policy.net[0].parameters())
     # and its twins were not swapped: the kept model's agent 1 is the base twin's
     assert stats["winner_sample"] in (0.0, 0.5)
+
+
+def test_the_winner_of_each_decision_hand_computed():
+    train = _single(32)
+    model = _single_model(train)
+    twins = TwinMetaOptimizer(IDMOLoss(model), WeightedMeanWorst(0.5), num_samples=2)
+    inf = math.inf
+    everyone = torch.ones(3, 2, dtype=torch.bool)
+    meta = torch.tensor([[1.0, 1.0], [1.0, 2.0], [0.5, 3.0]], dtype=torch.float64)
+    # column 0: sample 2 is best; column 1: the base beats both samples
+    assert twins._winners(meta, everyone, everyone.any(0)).tolist() == [2, 0]
+    # a tie goes to the sample (the reference rule), the first of equal samples
+    tie = torch.tensor([[1.0], [1.0], [1.0]], dtype=torch.float64)
+    ok = torch.ones(3, 1, dtype=torch.bool)
+    assert twins._winners(tie, ok, ok.any(0)).tolist() == [1]
+    # a non-finite sample cannot win; nothing scored keeps the base
+    ok = torch.tensor([[True], [False], [True]])
+    assert twins._winners(torch.tensor([[1.0], [0.0], [2.0]]), ok, ok.any(0)).tolist() == [0]
+    nothing = torch.zeros(3, 1, dtype=torch.bool)
+    assert twins._winners(torch.full((3, 1), inf), nothing, nothing.any(0)).tolist() == [0]

@@ -18,6 +18,7 @@ from torchrl_bv.meta._twins import learner_layout
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss, MeanNLLLoss, SPMOLoss
 from torchrl_bv.optim import TAdam
+from torchrl_bv.trainers import TrainingError
 
 
 def _single(n, seed=0):
@@ -405,8 +406,10 @@ def test_fixed_alpha_trainer_raises_on_non_finite_loss():
     bad = train.clone()
     bad["next", "observation"][3, 0] = math.nan
     trainer = FixedAlphaTrainer(MeanNLLLoss(model))
-    with pytest.raises(MetaOptimizationError, match="epoch 0"):
+    with pytest.raises(TrainingError, match="epoch 0") as raised:
         trainer.train_epoch(bad)
+    assert not isinstance(raised.value, MetaOptimizationError)  # no meta-optimisation here
+    assert issubclass(MetaOptimizationError, TrainingError)  # `except TrainingError` takes both
 
 
 @pytest.mark.parametrize("vectorize", ["auto", "vmap"])

@@ -94,10 +94,9 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
         LockHeldError,
     ]
     from torchrl_bv.data import DatasetError
-    from torchrl_bv.meta import MetaOptimizationError
-    from torchrl_bv.trainers import CheckpointError
+    from torchrl_bv.trainers import CheckpointError, TrainingError
 
-    types += [DatasetError, CheckpointError, MetaOptimizationError]
+    types += [DatasetError, CheckpointError, TrainingError]
     return tuple(types)
 
 

@@ -170,19 +170,11 @@ def load_world_model(run: RunDirectory) -> tuple[DictConfig, nn.Module]:
     state of ``checkpoints/last.pt`` (``torch.load(weights_only=True)``), normalisers
     included.
     """
-    from torchrl_bv.trainers import CHECKPOINT_NAME, CheckpointError, load_checkpoint
+    from torchrl_bv.trainers import CHECKPOINT_NAME
+    from torchrl_bv.trainers import load_world_model as load_trained
 
     cfg = run.read_config()
-    model = build("model", cfg.model)
-    path = run.checkpoint_dir / CHECKPOINT_NAME
-    state = load_checkpoint(path, required=("trainer",))
-    try:
-        model.load_state_dict(state["trainer"]["world_model"])
-    except (KeyError, TypeError, RuntimeError) as err:
-        reason = " ".join(str(err).split())[:200]
-        raise CheckpointError(
-            f"{path}: its world model does not fit the run's config.yaml ({reason})"
-        ) from None
+    model = load_trained(run.checkpoint_dir / CHECKPOINT_NAME, build("model", cfg.model))
     model.eval().requires_grad_(False)
     return cfg, model
 

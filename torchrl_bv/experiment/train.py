@@ -148,17 +148,13 @@ def train_task(
     try:
         if cfg.threads > 0:
             torch.set_num_threads(int(cfg.threads))
-        return _train(cfg, callbacks)
+        run_dir = RunDirectory(_output_dir())
+        # Held for the whole run; refused (before anything is touched or cleaned up) while
+        # another process trains here.
+        with run_dir.lock():
+            return _train_locked(cfg, run_dir, callbacks)
     finally:
         torch.set_num_threads(threads)
-
-
-def _train(cfg: DictConfig, callbacks: Sequence[Callable]) -> dict[str, Any]:
-    run_dir = RunDirectory(_output_dir())
-    # Held for the whole run; refused (before anything is touched or cleaned up) while
-    # another process trains here.
-    with run_dir.lock():
-        return _train_locked(cfg, run_dir, callbacks)
 
 
 def _write_hydra_record(cfg: DictConfig, run_dir: RunDirectory) -> None:
@@ -351,7 +347,8 @@ def _optimizer_options(cfg: DictConfig) -> dict[str, OptimizerOptions]:
 def _build_components(
     cfg: DictConfig, splits: Any, optimizers: dict[str, OptimizerOptions]
 ) -> dict[str, Any]:
-    from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer, per_agent_names
+    from torchrl_bv.meta import BetaMetaPolicy, TwinMetaOptimizer
+    from torchrl_bv.trainers import FixedAlphaTrainer
 
     model = build("model", cfg.model)
     try:
@@ -389,17 +386,15 @@ def _build_components(
     try:
         if cfg.method.meta:
             per_agent = bool(cfg.meta.per_agent)
-            # The policy's hyperparameter: the loss's alpha, else its first declared
-            # coefficient (e.g. the CVaR level q), unless meta.policy.ranges names them;
-            # per agent: one per agent, named after the model's agents.
-            declared = list(loss.coefficients)
-            prefix = "alpha" if "alpha" in declared or not declared else declared[0]
+            # The loss's default hyperparameters (BetaMetaPolicy.for_loss), unless
+            # meta.policy.ranges names them; per agent: one per agent, each from its own
+            # network.
             policy_node = OmegaConf.to_container(cfg.meta.policy)
-            if per_agent:  # one alpha per agent, each from its own network
-                policy_node["ranges"] = {n: [0.0, 1.0] for n in per_agent_names(model, prefix)}
+            if per_agent or policy_node.get("ranges") is None:
+                ranges = BetaMetaPolicy.default_ranges(loss, per_agent=per_agent)
+                policy_node["ranges"] = {n: list(r) for n, r in ranges.items()}
+            if per_agent:
                 policy_node.setdefault("independent", True)
-            elif policy_node.get("ranges") is None:
-                policy_node["ranges"] = {prefix: [0.0, 1.0]}
             trainer = TwinMetaOptimizer(
                 loss,
                 meta_objective,
@@ -432,7 +427,7 @@ def _fit(
     run_dir: RunDirectory,
     splits: Any,
     c: dict[str, Any],
-    callbacks: Sequence[Callable],
+    callbacks: Sequence[Callable] = (),
 ) -> tuple[Any, list[dict[str, float]]]:
     from torchrl_bv.trainers import fit
 

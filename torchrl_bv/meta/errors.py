@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+from torchrl_bv.trainers.errors import TrainingError
+
 __all__ = ["MetaOptimizationError"]
 
 
-class MetaOptimizationError(RuntimeError):
-    """Training cannot go on: e.g. both twins produced NaN/inf in the same epoch.
+class MetaOptimizationError(TrainingError):
+    """Meta-optimisation cannot go on: e.g. every twin produced NaN/inf in the same round.
 
-    The message names the epoch and what was non-finite; the caller's last checkpoint is
-    left untouched (:func:`torchrl_bv.trainers.fit` writes checkpoints only after a
-    finished epoch). Training has diverged, so the CLI exits with :attr:`exit_status` (3),
-    the status of a run whose finished model diverged.
+    A :class:`~torchrl_bv.trainers.TrainingError` (catch that one for any trainer). The
+    message names the epoch and what was non-finite; the caller's last checkpoint is left
+    untouched (:func:`torchrl_bv.trainers.fit` writes checkpoints only after a finished
+    epoch). Training has diverged, so the CLI exits with :attr:`exit_status` (3), the
+    status of a run whose finished model diverged.
 
     Examples:
         >>> raise MetaOptimizationError("epoch 3: both twins are non-finite")
@@ -19,5 +22,3 @@ class MetaOptimizationError(RuntimeError):
         ...
         torchrl_bv.meta.errors.MetaOptimizationError: epoch 3: both twins are non-finite
     """
-
-    exit_status = 3

@@ -10,6 +10,7 @@ from torch import nn
 from torch.distributions import Beta
 from torch.nn import functional as F
 
+from torchrl_bv.meta._twins import per_agent_names
 from torchrl_bv.optim import TAdam
 
 __all__ = ["PARAMETRIZATIONS", "BetaMetaPolicy"]
@@ -312,3 +313,61 @@ class BetaMetaPolicy(nn.Module):
     def make_optimizer(self, lr: float = 1e-4, **kwargs) -> TAdam:
         """The reference optimiser of the meta-policy: t-Adam, ``lr=1e-4`` by default."""
         return TAdam(self.parameters(), lr=lr, **kwargs)
+
+    # ------------------------------------------------------------ defaults for a loss
+    @staticmethod
+    def default_ranges(
+        loss_module: nn.Module, *, per_agent: bool = False
+    ) -> dict[str, tuple[float, float]]:
+        """The default hyperparameters of ``loss_module`` and their ranges, ``(0, 1)`` each.
+
+        The loss's ``alpha``, or else its first declared coefficient (e.g. the CVaR level
+        ``q``); with ``per_agent``, one of them per agent of the loss's world model
+        (:func:`~torchrl_bv.meta.per_agent_names`). A loss that declares no coefficient
+        gets ``alpha`` (the twins then refuse it).
+
+        Args:
+            loss_module: a :mod:`torchrl_bv.objectives` loss around its world model.
+
+        Keyword Args:
+            per_agent: one hyperparameter per agent of the loss's world model.
+
+        Examples:
+            >>> from torchrl_bv.modules import GaussianWorldModel
+            >>> from torchrl_bv.objectives import CVaRNLLLoss, IDMOLoss
+            >>> model = GaussianWorldModel(2, 1, group="adversary", n_agents=2)
+            >>> BetaMetaPolicy.default_ranges(CVaRNLLLoss(model))
+            {'q': (0.0, 1.0)}
+            >>> BetaMetaPolicy.default_ranges(IDMOLoss(model), per_agent=True)
+            {'alpha_adversary_0': (0.0, 1.0), 'alpha_adversary_1': (0.0, 1.0)}
+        """
+        declared = list(getattr(loss_module, "coefficients", None) or {})
+        first = "alpha" if "alpha" in declared or not declared else declared[0]
+        names = per_agent_names(loss_module.world_model, first) if per_agent else [first]
+        return {name: (0.0, 1.0) for name in names}
+
+    @classmethod
+    def for_loss(
+        cls, loss_module: nn.Module, *, per_agent: bool = False, **kwargs
+    ) -> BetaMetaPolicy:
+        """The default meta-policy of ``loss_module``: :meth:`default_ranges`.
+
+        With ``per_agent`` every agent's hyperparameter gets its own network
+        (``independent=True``, unless ``kwargs`` say otherwise).
+
+        Args:
+            loss_module: a :mod:`torchrl_bv.objectives` loss around its world model.
+
+        Keyword Args:
+            per_agent: one hyperparameter per agent of the loss's world model.
+            **kwargs: the other options of :class:`BetaMetaPolicy` (``init_mean``, ...).
+
+        Examples:
+            >>> from torchrl_bv.modules import GaussianWorldModel
+            >>> from torchrl_bv.objectives import SPMOLoss
+            >>> policy = BetaMetaPolicy.for_loss(SPMOLoss(GaussianWorldModel(2, 1)))
+            >>> policy.names, policy.independent
+            (['alpha'], False)
+        """
+        kwargs.setdefault("independent", per_agent)
+        return cls(cls.default_ranges(loss_module, per_agent=per_agent), **kwargs)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -10,22 +11,13 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_bv.meta._base import (
-    LOG_KEYS,
-    EpochTrainerBase,
-    _non_negative_float,
-    _positive_int,
-)
-from torchrl_bv.meta._twins import (
-    check_policy_ranges,
-    coefficient_index,
-    make_twins,
-    per_agent_names,
-)
+from torchrl_bv.meta._twins import check_policy_ranges, coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.policy import BetaMetaPolicy
+from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
+from torchrl_bv.trainers.base import EpochTrainerBase, _non_negative_float, _positive_int
 
 __all__ = ["TwinMetaOptimizer"]
 
@@ -76,7 +68,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
         policy: the meta-policy; its names are coefficients the loss declares in
             ``loss_module.coefficients`` (``"alpha"``, ``"beta"`` for SPMO, ``"q"`` for
             the CVaR losses), one ``"<name>_<group>"`` per agent group of a multi-group
-            model, or one per agent (:func:`per_agent_names`). Defaults to
+            model, or one per agent (:func:`~torchrl_bv.meta.per_agent_names`). Defaults to
             ``BetaMetaPolicy({"alpha": (0, 1)})`` (``{"q": (0, 1)}`` for
             :class:`~torchrl_bv.objectives.CVaRNLLLoss`), or one per agent with
             ``per_agent``.
@@ -180,15 +172,12 @@ class TwinMetaOptimizer(EpochTrainerBase):
             )
         if not isinstance(per_agent, bool):
             raise ValueError(f"per_agent must be a bool, got {per_agent!r}")
-        # alpha, or else the loss's first declared coefficient, over [0, 1]
-        first = "alpha" if "alpha" in declared else declared[0]
-        agent_names = per_agent_names(self.world_model, first)
-        if policy is None:
-            ranges = {name: (0.0, 1.0) for name in (agent_names if per_agent else [first])}
-            policy = BetaMetaPolicy(ranges, independent=per_agent)
+        if policy is None:  # alpha, or else the loss's first coefficient, over [0, 1]
+            policy = BetaMetaPolicy.for_loss(loss_module, per_agent=per_agent)
         if not isinstance(policy, BetaMetaPolicy):
             raise ValueError(f"policy must be a BetaMetaPolicy, got {type(policy).__name__}")
         if per_agent:
+            agent_names = list(BetaMetaPolicy.default_ranges(loss_module, per_agent=True))
             if list(policy.names) != agent_names:
                 raise ValueError(
                     f"per_agent=True needs one policy name per agent, {agent_names}, got "
@@ -238,6 +227,26 @@ class TwinMetaOptimizer(EpochTrainerBase):
         self.epoch_hyperparameters = torch.stack([policy.mean().detach()] * num_twins)
         self._set_loss_coefficients(policy.mean().detach())
 
+    # ------------------------------------------------------------ contract
+    @property
+    def hyperparameter_names(self) -> list[str]:
+        """The meta-policy's names (``alpha``, or one per group or agent, ``q``, ...)."""
+        return list(self.policy.names)
+
+    def _fingerprint_variant(self) -> str:
+        return self.vectorize
+
+    def _fingerprint_policy(self) -> str:
+        policy = self.policy
+        return json.dumps(
+            {
+                "names": list(policy.names),
+                "low": policy.low.tolist(),
+                "high": policy.high.tolist(),
+                "shapes": [(n, tuple(t.shape)) for n, t in policy.state_dict().items()],
+            }
+        )
+
     # ------------------------------------------------------------ parameters
     @property
     def twin_params(self) -> TensorDict:
@@ -282,15 +291,42 @@ class TwinMetaOptimizer(EpochTrainerBase):
         *,
         update_policy: bool,
     ) -> dict[str, Any]:
-        """One meta round: train every twin on ``batches``, score, step, keep the best."""
-        policy = self.policy
-        twins = self.num_samples + 1
+        """One meta round (steps 1-5 above): train, score, REINFORCE step, keep the best.
+
+        Returns the round's values for the epoch statistics.
+        """
         device = self.twins.parameters()[0].device
         with torch.no_grad():
-            hyper_mean = policy.mean().detach()
-        hyper = torch.cat([hyper_mean[None], samples]).to(device)
+            hyper_mean = self.policy.mean().detach()
+        hyper = torch.cat([hyper_mean[None], samples]).to(device)  # [T, n]
         self.epoch_hyperparameters = hyper
+        mean_sum, worst_sum = self._train_twins(batches, hyper)
+        meta = self._score_twins(val_data)
+        ok, scored = self._usable(mean_sum, meta)
+        delta = torch.where(ok[1:] & ok[:1], meta[1:] - meta[:1], torch.nan)  # [K, D]
+        updated = update_policy and self._policy_step(samples, delta)
+        winners = self._winners(meta, ok, scored)
+        self._keep(winners)
+        self._set_loss_coefficients(hyper_mean)
+        return {
+            "hyper_mean": hyper_mean,
+            "hyper_sample": samples[0],
+            "meta": meta,
+            "delta": delta,
+            "winners": winners,
+            "ok": ok,
+            "updated": updated,
+            "train_mean": self._kept(mean_sum, winners) / len(batches),
+            "train_worst": self._kept(worst_sum, winners) / len(batches),
+        }
 
+    def _train_twins(
+        self, batches: list[TensorDictBase], hyper: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Trains twin ``t`` with ``hyper[t]`` on ``batches``; the summed batch NLL ``[T, M]``.
+
+        Returns the sums over the batches of every twin's batch-mean and batch-worst NLL.
+        """
         prepared = self.twins.prepare(hyper)
         mean_sum = worst_sum = None
         for batch in batches:
@@ -300,16 +336,34 @@ class TwinMetaOptimizer(EpochTrainerBase):
             self.optimizer.zero_grad()
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
+        return mean_sum, worst_sum
+
+    def _score_twins(self, val_data: TensorDictBase) -> torch.Tensor:
+        """The meta-objective of every twin, ``[T, D]``: one column per decision.
+
+        ``D = 1`` (the whole model), or one per agent with ``per_agent``. Each twin is
+        written into ``world_model`` in turn to be scored.
+        """
+        scores = []
+        for index in range(self.num_samples + 1):
+            self.twins.load_into_model(index)
+            scores.append(self._scores(val_data))
+        return torch.tensor(scores, dtype=torch.float64).reshape(self.num_samples + 1, -1)
+
+    def _usable(
+        self, mean_sum: torch.Tensor, meta: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Which twins count in each decision: ``ok [T, D]``, and ``scored [D]`` (any ok).
+
+        A twin counts when its training NLL (every batch, every column of the decision)
+        and its meta-objective are finite.
+
+        Raises:
+            MetaOptimizationError: nothing can be scored.
+        """
         # A NaN/inf NLL of a valid sample in any batch makes that twin's sum non-finite:
         # one check per round instead of one device sync (or extra ops) per step.
         finite_columns = torch.isfinite(mean_sum).cpu()  # [T, M]
-
-        scores = []
-        for index in range(twins):
-            self.twins.load_into_model(index)
-            scores.append(self._scores(val_data))
-        # [T, D]: one row per twin, one column per decision (the model, or each agent)
-        meta = torch.tensor(scores, dtype=torch.float64).reshape(twins, -1)
         ok = torch.stack(
             [
                 finite_columns.all(-1) if cols is None else finite_columns[:, cols].all(-1)
@@ -327,47 +381,48 @@ class TwinMetaOptimizer(EpochTrainerBase):
                 f"{finite_columns.all(-1).tolist()}, meta-objective: {meta.tolist()}); "
                 "lower lr or check the data for NaN/inf"
             )
-        delta = torch.where(ok[1:] & ok[:1], meta[1:] - meta[:1], torch.nan)  # [K, D]
+        return ok, scored
+
+    def _policy_step(self, samples: torch.Tensor, delta: torch.Tensor) -> bool:
+        """One REINFORCE step on the advantages ``delta [K, D]``; whether it was taken.
+
+        No step when no advantage is finite.
+        """
+        policy = self.policy
         usable = torch.isfinite(delta)
-        updated = update_policy and bool(usable.any())
-        if updated:
-            log_probs = torch.stack([policy.log_probs(sample) for sample in samples])  # [K, n]
-            if self.per_agent:  # hyperparameter i is agent column i
-                terms = delta.to(log_probs.dtype).nan_to_num() * log_probs
-            else:
-                terms = delta.to(log_probs.dtype).nan_to_num() * log_probs.sum(-1, keepdim=True)
-            counts = usable.sum(0).clamp_min(1).to(terms.dtype)
-            objective = (terms.sum(0) / counts).sum()
-            if self.entropy_coef:
-                objective = objective - self.entropy_coef * policy.entropy()
-            self.meta_optimizer.zero_grad()
-            objective.backward()
-            self.meta_optimizer.step()
-        # Best twin per decision; on a tie a sample beats the base (reference rule).
+        if not bool(usable.any()):
+            return False
+        log_probs = torch.stack([policy.log_probs(sample) for sample in samples])  # [K, n]
+        if self.per_agent:  # hyperparameter i is agent column i
+            terms = delta.to(log_probs.dtype).nan_to_num() * log_probs
+        else:
+            terms = delta.to(log_probs.dtype).nan_to_num() * log_probs.sum(-1, keepdim=True)
+        counts = usable.sum(0).clamp_min(1).to(terms.dtype)
+        objective = (terms.sum(0) / counts).sum()
+        if self.entropy_coef:
+            objective = objective - self.entropy_coef * policy.entropy()
+        self.meta_optimizer.zero_grad()
+        objective.backward()
+        self.meta_optimizer.step()
+        return True
+
+    def _winners(self, meta: torch.Tensor, ok: torch.Tensor, scored: torch.Tensor) -> torch.Tensor:
+        """The kept twin of every decision, ``[D]``: the best one, 0 where none is scored.
+
+        On a tie a sample beats the base (the reference rule).
+        """
         ranked = torch.where(ok, meta, torch.inf)
         best_sample = ranked[1:].argmin(0) + 1
         sample_wins = (ranked[1:].min(0).values <= ranked[0]) & scored
-        winners = torch.where(sample_wins, best_sample, torch.zeros_like(best_sample))
+        return torch.where(sample_wins, best_sample, torch.zeros_like(best_sample))
+
+    def _keep(self, winners: torch.Tensor) -> None:
+        """Copies every decision's winner over the other twins, and into ``world_model``."""
         for cols, winner in zip(self._decisions, winners.tolist()):
-            for other in range(twins):
+            for other in range(self.num_samples + 1):
                 if other != winner:
                     self._copy_twin(winner, other, cols)
         self.twins.load_into_model(0)  # every twin now holds the kept model
-        self._set_loss_coefficients(hyper_mean)
-
-        kept_mean = self._kept(mean_sum, winners)
-        kept_worst = self._kept(worst_sum, winners)
-        return {
-            "hyper_mean": hyper_mean,
-            "hyper_sample": samples[0],
-            "meta": meta,
-            "delta": delta,
-            "winners": winners,
-            "ok": ok,
-            "updated": updated,
-            "train_mean": kept_mean / len(batches),
-            "train_worst": kept_worst / len(batches),
-        }
 
     def _kept(self, per_twin: torch.Tensor, winners: torch.Tensor) -> torch.Tensor:
         """Columns ``[M]`` of the kept twin(s) of a ``[T, M]`` statistic."""
@@ -438,7 +493,6 @@ class TwinMetaOptimizer(EpochTrainerBase):
         """
         state = self._base_state()
         state.update(
-            world_model=self.world_model.state_dict(),
             twin_params={name: v.detach().clone() for name, v in self.twins.canonical().items()},
             optimizer=self.optimizer.state_dict(),
             policy=self.policy.state_dict(),
@@ -449,9 +503,8 @@ class TwinMetaOptimizer(EpochTrainerBase):
         )
         return state
 
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         """Restores a :meth:`state_dict` (in place: optimisers keep their parameters)."""
-        self.world_model.load_state_dict(state_dict["world_model"])
         self.twins.load_canonical(state_dict["twin_params"])
         self.optimizer.load_state_dict(state_dict["optimizer"])
         self.policy.load_state_dict(state_dict["policy"])

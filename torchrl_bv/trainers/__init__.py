@@ -1,24 +1,45 @@
-"""Training loops: the torchrl Trainer hook, the plain ``fit`` loop, checkpoints."""
+"""Training loops and their contract: the epoch trainers, ``fit``, the Trainer hook, checkpoints.
 
+:class:`EpochTrainer` (``protocol.py``) is what :func:`fit`, :class:`TwinMetaHook`,
+:func:`run_fingerprint` and :func:`load_world_model` use of a trainer;
+:class:`EpochTrainerBase` implements it up to one method, and :class:`FixedAlphaTrainer`
+(the fixed-alpha baselines) and :class:`~torchrl_bv.meta.TwinMetaOptimizer` (the twins)
+build on it.
+"""
+
+from torchrl_bv.trainers.base import EpochTrainerBase, learner_groups, learner_layout
 from torchrl_bv.trainers.checkpoint import (
+    CHECKPOINT_NAME,
     get_rng_state,
     load_checkpoint,
+    load_world_model,
     run_fingerprint,
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_bv.trainers.errors import CheckpointError
-from torchrl_bv.trainers.fit import CHECKPOINT_NAME, fit, scalars_dir
+from torchrl_bv.trainers.errors import CheckpointError, TrainingError
+from torchrl_bv.trainers.fit import fit, scalars_dir
+from torchrl_bv.trainers.fixed import FixedAlphaTrainer
 from torchrl_bv.trainers.hook import OfflineEpochs, TwinMetaHook
+from torchrl_bv.trainers.protocol import WORLD_MODEL_STATE, EpochTrainer, check_trainer
 
 __all__ = [
     "CHECKPOINT_NAME",
+    "WORLD_MODEL_STATE",
     "CheckpointError",
+    "EpochTrainer",
+    "EpochTrainerBase",
+    "FixedAlphaTrainer",
     "OfflineEpochs",
+    "TrainingError",
     "TwinMetaHook",
+    "check_trainer",
     "fit",
     "get_rng_state",
+    "learner_groups",
+    "learner_layout",
     "load_checkpoint",
+    "load_world_model",
     "run_fingerprint",
     "save_checkpoint",
     "scalars_dir",

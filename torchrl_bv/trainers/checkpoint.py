@@ -18,18 +18,24 @@ import torch
 from torch import nn
 
 from torchrl_bv.files import BackgroundWriter, atomic_write
+from torchrl_bv.names import CHECKPOINTS_DIR
 from torchrl_bv.trainers.errors import CheckpointError
+from torchrl_bv.trainers.protocol import WORLD_MODEL_STATE, EpochTrainer, check_trainer
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "CHECKPOINT_NAME",
+    "digest",
     "get_rng_state",
     "load_checkpoint",
+    "load_world_model",
     "run_fingerprint",
     "save_checkpoint",
     "set_rng_state",
 ]
 
 CHECKPOINT_FORMAT = 1
+CHECKPOINT_NAME = "last.pt"  # what fit writes into its checkpoint directory
 
 
 def get_rng_state() -> dict[str, Any]:
@@ -70,12 +76,21 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> dict[str, str]:
+def digest(obj: Any) -> str:
+    """A short SHA-256 hash of a string, or of an object's sorted JSON."""
+    text = obj if isinstance(obj, str) else json.dumps(obj, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def run_fingerprint(
+    trainer: EpochTrainer, config: Mapping[str, Any] | None = None
+) -> dict[str, str]:
     """What a checkpoint must agree on to be resumed: trainer, optimiser, model, config...
 
     Args:
-        trainer: a :class:`~torchrl_bv.meta.TwinMetaOptimizer` or
-            :class:`~torchrl_bv.meta.FixedAlphaTrainer`.
+        trainer: an :class:`~torchrl_bv.trainers.EpochTrainer` (e.g. a
+            :class:`~torchrl_bv.meta.TwinMetaOptimizer` or a
+            :class:`~torchrl_bv.trainers.FixedAlphaTrainer`); its ``fingerprint()``.
         config: the run's configuration (e.g. the recipe); only JSON-serialisable content
             matters. Leave out what may change on resume, such as the number of epochs.
 
@@ -84,7 +99,7 @@ def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> di
         that the error names what differs.
 
     Examples:
-        >>> from torchrl_bv.meta import FixedAlphaTrainer
+        >>> from torchrl_bv.trainers import FixedAlphaTrainer
         >>> from torchrl_bv.modules import GaussianWorldModel
         >>> from torchrl_bv.objectives import MeanNLLLoss
         >>> trainer = FixedAlphaTrainer(MeanNLLLoss(GaussianWorldModel(2, 1, hidden_sizes=(4,))))
@@ -93,33 +108,8 @@ def run_fingerprint(trainer: Any, config: Mapping[str, Any] | None = None) -> di
         >>> run_fingerprint(trainer)["optimizer"]
         'torchrl_bv.optim.tadam.TAdam'
     """
-    model: nn.Module = trainer.world_model
-    optimizer = trainer.optimizer
-    shapes = [(name, tuple(t.shape)) for name, t in model.state_dict().items()]
-    policy = getattr(trainer, "policy", None)
-    policy_desc = "none"
-    if policy is not None:
-        policy_desc = json.dumps(
-            {
-                "names": list(policy.names),
-                "low": policy.low.tolist(),
-                "high": policy.high.tolist(),
-                "shapes": [(n, tuple(t.shape)) for n, t in policy.state_dict().items()],
-            }
-        )
-
-    def digest(obj: Any) -> str:
-        text = obj if isinstance(obj, str) else json.dumps(obj, sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-    return {
-        "trainer": f"{type(trainer).__name__}/{getattr(trainer, 'vectorize', 'single')}",
-        "optimizer": f"{type(optimizer).__module__}.{type(optimizer).__qualname__}",
-        "loss": type(trainer.loss_module).__name__,
-        "model": f"{type(model).__name__}:{digest(shapes)}",
-        "policy": digest(policy_desc),
-        "config": digest(dict(config) if config is not None else {}),
-    }
+    check_trainer(trainer)
+    return {**trainer.fingerprint(), "config": digest(dict(config) if config is not None else {})}
 
 
 def save_checkpoint(
@@ -201,3 +191,69 @@ def load_checkpoint(
                 "Use another checkpoint directory or resume=False"
             )
     return data
+
+
+def _checkpoint_file(path: Path) -> Path:
+    """``path`` itself, or the checkpoint ``fit`` wrote in it (or in its run directory)."""
+    if not path.is_dir():
+        return path
+    for candidate in (path / CHECKPOINT_NAME, path / CHECKPOINTS_DIR / CHECKPOINT_NAME):
+        if candidate.is_file():
+            return candidate
+    return path / CHECKPOINTS_DIR / CHECKPOINT_NAME
+
+
+def load_world_model(path: str | os.PathLike, world_model: nn.Module) -> nn.Module:
+    """Loads the trained model of a :func:`~torchrl_bv.trainers.fit` checkpoint.
+
+    The checkpoint is read with ``torch.load(weights_only=True)``; the model is the
+    trainer's :data:`~torchrl_bv.trainers.protocol.WORLD_MODEL_STATE` entry (the kept
+    model: for the twins, the winner of the last round), normalisers included, loaded
+    into ``world_model`` in place. To get a run's model from its ``config.yaml`` as well,
+    build the model of the recipe first (``torchrl-bv evaluate`` does).
+
+    Args:
+        path: the checkpoint file, the checkpoint directory of ``fit`` (holding
+            ``last.pt``), or a run directory of ``torchrl-bv train`` (holding
+            ``checkpoints/last.pt``).
+        world_model: a model of the same architecture as the trained one (e.g. built
+            from the same recipe); it receives the weights.
+
+    Returns:
+        ``world_model``, holding the trained weights (its training/eval mode unchanged).
+
+    Raises:
+        CheckpointError: no checkpoint there, not a readable torchrl_bv checkpoint, or its
+            model does not fit ``world_model`` (one line naming the file and the reason).
+
+    Examples:
+        >>> import tempfile
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import MeanNLLLoss
+        >>> from torchrl_bv.trainers import FixedAlphaTrainer, fit
+        >>> n = 64
+        >>> data = TensorDict(observation=torch.randn(n, 2), action=torch.randn(n, 1),
+        ...                   next=TensorDict(observation=torch.randn(n, 2), batch_size=[n]),
+        ...                   batch_size=[n])
+        >>> model = GaussianWorldModel(2, 1, hidden_sizes=(8,)).fit_normalizer(data)
+        >>> run = tempfile.mkdtemp()
+        >>> _ = fit(FixedAlphaTrainer(MeanNLLLoss(model)), data, data, epochs=1, logger=None,
+        ...         checkpoint_dir=run, progress=False)
+        >>> fresh = load_world_model(run, GaussianWorldModel(2, 1, hidden_sizes=(8,)))
+        >>> all(torch.equal(p, q) for p, q in zip(fresh.parameters(), model.parameters()))
+        True
+    """
+    path = Path(path)
+    file = _checkpoint_file(path)
+    state = load_checkpoint(file, required=("trainer",))
+    try:
+        world_model.load_state_dict(state["trainer"][WORLD_MODEL_STATE])
+    except (KeyError, TypeError, RuntimeError) as err:
+        reason = " ".join(str(err).split())[:200] or type(err).__name__
+        raise CheckpointError(
+            f"{file}: its world model does not fit the given {type(world_model).__name__} "
+            f"({reason})"
+        ) from None
+    return world_model

@@ -16,8 +16,9 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
 from torchrl_bv.files import BackgroundWriter, atomic_write_text
-from torchrl_bv.meta import LOG_KEYS
+from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.trainers.checkpoint import (
+    CHECKPOINT_NAME,
     get_rng_state,
     load_checkpoint,
     run_fingerprint,
@@ -25,10 +26,10 @@ from torchrl_bv.trainers.checkpoint import (
     set_rng_state,
 )
 from torchrl_bv.trainers.errors import CheckpointError
+from torchrl_bv.trainers.protocol import EpochTrainer, check_trainer
 
 __all__ = ["CHECKPOINT_NAME", "fit", "scalars_dir"]
 
-CHECKPOINT_NAME = "last.pt"
 _ENTRIES = ("fingerprint", "epoch", "trainer", "rng", "history")
 _LOGGER_TYPES = ("csv", "tensorboard", "wandb")
 
@@ -84,7 +85,7 @@ def _check_positive(name: str, value: int) -> None:
 
 
 def fit(
-    trainer: Any,
+    trainer: EpochTrainer,
     train_data: TensorDictBase,
     val_data: TensorDictBase | None,
     *,
@@ -116,7 +117,7 @@ def fit(
     dropped, and without a checkpoint (killed before the first one) the CSV files are
     emptied and training starts afresh. A checkpoint of another recipe or model is refused with a
     :class:`~torchrl_bv.trainers.CheckpointError` naming what differs. If training fails
-    (e.g. :class:`~torchrl_bv.meta.MetaOptimizationError`), the last good checkpoint stays.
+    (e.g. :class:`~torchrl_bv.trainers.TrainingError`), the last good checkpoint stays.
 
     Durability: a checkpoint is serialised when its epoch ends (a snapshot) and written,
     ``fsync``-ed and renamed into place by a background thread
@@ -130,9 +131,9 @@ def fit(
     ends, one epoch later than the write itself, the previous checkpoint left intact.
 
     Args:
-        trainer: a :class:`~torchrl_bv.meta.TwinMetaOptimizer` or
-            :class:`~torchrl_bv.meta.FixedAlphaTrainer` (anything with ``train_epoch``,
-            ``state_dict``, ``load_state_dict``, ``world_model`` and ``loss_module``).
+        trainer: an :class:`~torchrl_bv.trainers.EpochTrainer`, e.g. a
+            :class:`~torchrl_bv.meta.TwinMetaOptimizer` or a
+            :class:`~torchrl_bv.trainers.FixedAlphaTrainer`.
         train_data: training transitions ``[N]``.
         val_data: validation transitions (required by the twins).
 
@@ -178,6 +179,7 @@ def fit(
         >>> sorted(p.name for p in scalars_dir(f"{run}/logs").glob("alpha*.csv"))
         ['alpha_concentration.csv', 'alpha_mean.csv', 'alpha_sample.csv']
     """
+    check_trainer(trainer)
     _check_positive("epochs", epochs)
     _check_positive("checkpoint_every", checkpoint_every)
     if not isinstance(resume, bool):
@@ -226,10 +228,8 @@ def fit(
             writer=writer,
         )
 
-    # The progress bar shows the meta-policy's values, or else the loss's own coefficients.
-    policy, loss = getattr(trainer, "policy", None), getattr(trainer, "loss_module", None)
-    coefficients = list(getattr(loss, "coefficients", None) or ["alpha"])
-    names = list(policy.names) if policy is not None else coefficients
+    # The progress bar shows the hyperparameters (the meta-policy's, or the loss's own).
+    names = list(trainer.hyperparameter_names)
     bar = tqdm(
         range(start, epochs), initial=start, total=epochs, disable=not progress, desc="epoch"
     )

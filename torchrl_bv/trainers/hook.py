@@ -10,6 +10,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import Trainer
 from torchrl.trainers.trainers import OptimizationStepper
 
+from torchrl_bv.trainers.protocol import EpochTrainer, check_trainer
+
 __all__ = ["OfflineEpochs", "TwinMetaHook"]
 
 
@@ -63,7 +65,8 @@ class OfflineEpochs:
 class TwinMetaHook(OptimizationStepper):
     """Runs a :class:`~torchrl_bv.meta.TwinMetaOptimizer` inside a torchrl ``Trainer``.
 
-    A :class:`~torchrl_bv.meta.FixedAlphaTrainer` works the same way.
+    Any :class:`~torchrl_bv.trainers.EpochTrainer` works the same way (e.g. a
+    :class:`~torchrl_bv.trainers.FixedAlphaTrainer`).
 
     It is the Trainer's optimisation stepper (a :class:`~torchrl.trainers.TrainerHookBase`):
     each optimisation step trains one full epoch on the ``sub_batch`` the Trainer hands over
@@ -74,7 +77,8 @@ class TwinMetaHook(OptimizationStepper):
     include the twins, the policy and their optimisers.
 
     Args:
-        meta_trainer: the object whose ``train_epoch`` runs one epoch.
+        meta_trainer: the :class:`~torchrl_bv.trainers.EpochTrainer` whose
+            ``train_epoch`` runs one epoch.
         val_data: validation transitions for the meta-objective.
 
     Examples:
@@ -100,14 +104,8 @@ class TwinMetaHook(OptimizationStepper):
         2
     """
 
-    def __init__(self, meta_trainer: Any, val_data: TensorDictBase | None) -> None:
-        for method in ("train_epoch", "state_dict", "load_state_dict"):
-            if not callable(getattr(meta_trainer, method, None)):
-                raise ValueError(
-                    f"meta_trainer must have a {method} method (TwinMetaOptimizer or "
-                    f"FixedAlphaTrainer), got {type(meta_trainer).__name__}"
-                )
-        self.meta_trainer = meta_trainer
+    def __init__(self, meta_trainer: EpochTrainer, val_data: TensorDictBase | None) -> None:
+        self.meta_trainer = check_trainer(meta_trainer, "meta_trainer")
         self.val_data = val_data
         self.last_stats: dict[str, float] = {}
 
