@@ -335,8 +335,9 @@ def test_invalid_arguments():
     with pytest.raises(ValueError, match="vectorize"):
         TwinMetaOptimizer(IDMOLoss(model), meta, vectorize="loop")
 
-    class Custom(GaussianWorldModel):  # the batched copy could not reproduce a subclass
-        pass
+    class Custom(GaussianWorldModel):  # its columns are not log_prob's: batched cannot run it
+        def agent_log_prob(self, tensordict):
+            return super().agent_log_prob(tensordict) - 1.0
 
     custom = Custom(3, 1, hidden_sizes=(4,)).fit_normalizer(train)
     with pytest.raises(ValueError, match="vectorize='batched' needs a GaussianWorldModel"):

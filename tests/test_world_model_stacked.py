@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
 
+from torchrl_bv.meta import TwinMetaOptimizer, WeightedMeanWorst
 from torchrl_bv.modules import AgentMLP, GaussianWorldModel, MultiGroupWorldModel
+from torchrl_bv.objectives import IDMOLoss
 
 
 def _single(n: int, seed: int = 0, dim: int = 3) -> TensorDict:
@@ -102,3 +106,45 @@ def test_agent_mlp_and_multi_group_stacks():
     assert [m.n_agents for m in twins.submodels()] == [4, 2]
     with pytest.raises(ValueError, match="num_learners must be a positive int"):
         multi.stacked(0)
+
+
+class Offset(GaussianWorldModel):
+    """A subclass whose maths lives in log_prob: the batched twins run it as it is."""
+
+    def log_prob(self, observation, action, next_observation):
+        return super().log_prob(observation, action, next_observation) - 0.25
+
+
+class WithTemperature(GaussianWorldModel):
+    """A subclass with a parameter of its own, which stacked() cannot know how to stack."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.temperature = nn.Parameter(torch.ones(()))
+
+
+@pytest.mark.parametrize("cls", [Offset, WithTemperature])
+def test_subclasses_run_batched_when_they_can_and_through_vmap_otherwise(cls):
+    train, val = _single(96), _single(32, seed=1)
+    torch.manual_seed(0)
+    model = cls(3, 1, hidden_sizes=(8,)).fit_normalizer(train)
+    runs = {}
+    for vectorize in ("auto", "vmap"):
+        copy_ = copy.deepcopy(model)
+        twins = TwinMetaOptimizer(
+            IDMOLoss(copy_), WeightedMeanWorst(0.5), lr=1e-2, batch_size=32, vectorize=vectorize
+        )
+        runs[vectorize] = (twins, twins.train_epoch(train, val), copy_)
+    auto, vmap = runs["auto"], runs["vmap"]
+    if cls is Offset:  # before: a subclass (type(x) is ...) silently fell back to vmap
+        assert auto[0].vectorize == "BatchedTwins" and isinstance(auto[0].twins.twin, Offset)
+    else:
+        assert auto[0].vectorize == "VmapTwins"
+        with pytest.raises(NotImplementedError, match="WithTemperature.stacked .* 'temperature'"):
+            model.stacked(2)
+        with pytest.raises(ValueError, match="vectorize='batched': .*'temperature'"):
+            TwinMetaOptimizer(IDMOLoss(model), WeightedMeanWorst(0.5), vectorize="batched")
+    for key in ("meta_base", "meta_sample", "train_nll_mean"):
+        assert auto[1][key] == pytest.approx(vmap[1][key], rel=1e-5)
+    for p, q in zip(auto[2].parameters(), vmap[2].parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)

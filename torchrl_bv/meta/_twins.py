@@ -8,32 +8,31 @@ which one runs. Twins can be copied whole or per model column (agent), optimiser
 included, for per-agent winner decisions.
 
 * :class:`VmapTwins` works for any world model with ``agent_log_prob``/``agent_mask``
-  (single agent, groups, several groups): the model is called through
-  :func:`torch.func.functional_call` under :func:`torch.vmap`.
+  (single agent, groups, several groups): the model's parameters are one TensorDict of
+  batch size ``[T]`` (``TensorDict.from_module(model)`` expanded ``T`` times), swapped into
+  the model with ``to_module`` under :func:`torch.vmap`.
 * :class:`BatchedTwins` is the fast path for a :class:`~torchrl_bv.modules.GaussianWorldModel`
-  or a :class:`~torchrl_bv.modules.MultiGroupWorldModel` of them: the twins are twice the
-  agents of agent-batched copies of the group models (each agent owns its weights,
-  evaluated by one batched matrix product per layer), so a twin step issues about as many
-  kernels as a single model's step
-  instead of paying vmap's per-operation cost (measured in
-  ``benchmarks/bench_twin_epoch.py``). Columns of the losses are reduced independently and
-  summed, so one call with a per-column ``alpha`` gives the sum of the two twins' losses.
+  or a :class:`~torchrl_bv.modules.MultiGroupWorldModel` of them: the twins are ``T`` times
+  the agents of the model's own stacked copy (``world_model.stacked(T)``: each agent owns
+  its weights, evaluated by one batched matrix product per layer), so a twin step issues
+  about as many kernels as a single model's step instead of paying vmap's per-operation
+  cost (measured in ``benchmarks/bench_twin_epoch.py``). Columns of the losses are reduced
+  independently and summed, so one call with a per-column ``alpha`` gives the sum of the
+  ``T`` twins' losses.
 """
 
 from __future__ import annotations
 
-import copy
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torch.func import functional_call
 from torchrl.objectives import LossModule
 
-from torchrl_bv.meta._base import column_stats
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
+from torchrl_bv.trainers.base import column_stats, learner_groups, learner_layout
 
 if TYPE_CHECKING:
     from torchrl_bv.meta.policy import BetaMetaPolicy
@@ -71,21 +70,6 @@ def per_agent_names(world_model: nn.Module, prefix: str = "alpha") -> list[str]:
                 for i in range(sub.n_agents)
             ]
     return names
-
-
-def learner_layout(world_model: nn.Module) -> dict[str, tuple[int, int | None]]:
-    """Parameter name -> ``(first column, n_agents)`` of the model it belongs to.
-
-    ``n_agents`` is ``None`` for a single-agent model (one column, no agent dimension),
-    else the parameter's leading dimension indexes the agents of its group.
-    """
-    owner = {}
-    column = 0
-    for sub in world_model.submodels():
-        for p in sub.parameters():
-            owner[id(p)] = (column, sub.n_agents)
-        column += sub.num_columns
-    return {name: owner[id(p)] for name, p in world_model.named_parameters()}
 
 
 def coefficient_index(loss_module: LossModule, names: list[str]) -> dict[str, int | torch.Tensor]:
@@ -151,20 +135,6 @@ def check_policy_ranges(loss_module: LossModule, policy: BetaMetaPolicy) -> None
             )
 
 
-def learner_groups(world_model: torch.nn.Module) -> list[dict[str, Any]]:
-    """The model's parameters as groups with ``learner_dims``: 1 for agent-batched ones.
-
-    An agent-batched parameter ``[A, ...]`` holds ``A`` agents' own weights; t-Adam must
-    treat each agent as its own learner (its Student-t weight reduces over one agent's
-    slice), as it would step ``A`` separate models.
-    """
-    layout = learner_layout(world_model)
-    groups: dict[int, list[torch.Tensor]] = {}
-    for name, p in world_model.named_parameters():
-        groups.setdefault(0 if layout[name][1] is None else 1, []).append(p)
-    return [{"params": params, "learner_dims": dims} for dims, params in groups.items()]
-
-
 class _TwinsBase(ABC):
     """Shared bookkeeping: canonical ``[T, *shape]`` views of the twins' parameters."""
 
@@ -213,19 +183,19 @@ class _TwinsBase(ABC):
 
     @abstractmethod
     def canonical(self) -> dict[str, torch.Tensor]:
-        """Model parameter name -> ``[2, *model_shape]`` view of the twins' values."""
+        """Model parameter name -> ``[T, *model_shape]`` view of the twins' values."""
         raise NotImplementedError
 
     def prepare(self, hyper: torch.Tensor):
-        """What :meth:`step` needs of the epoch's hyperparameters ``[2, n]`` (once per epoch)."""
+        """What :meth:`step` needs of the round's hyperparameters ``[T, n]`` (once per round)."""
         return hyper
 
     @abstractmethod
     def step(self, batch: TensorDictBase, prepared):
-        """Both twins' losses summed (scalar), and per-twin batch statistics (detached).
+        """All twins' losses summed (scalar), and per-twin batch statistics (detached).
 
         Returns:
-            ``(loss, nll_mean [2, M], nll_worst [2, M])``.
+            ``(loss, nll_mean [T, M], nll_worst [T, M])``.
         """
         raise NotImplementedError
 
@@ -293,7 +263,13 @@ class _TwinsBase(ABC):
 
 
 class VmapTwins(_TwinsBase):
-    """The twins as stacked copies of the model's parameters, run under :func:`torch.vmap`."""
+    """The twins as one parameter TensorDict ``[T]``, swapped into the model under vmap.
+
+    ``TensorDict.from_module(world_model)`` (its parameters; the buffers, e.g. the
+    normalisers' statistics, stay the model's own) expanded to ``T`` copies holds the
+    optimiser's leaves; each step calls the model under :func:`torch.vmap` over them,
+    ``to_module`` putting one twin's parameters in place.
+    """
 
     def __init__(
         self,
@@ -303,64 +279,46 @@ class VmapTwins(_TwinsBase):
         num_twins: int = TWINS,
     ) -> None:
         super().__init__(world_model, loss_module, names, num_twins)
+        self._keys = [tuple(name.split(".")) for name in self.model_params]
         with torch.no_grad():
-            self._stacked = {
-                name: nn.Parameter(p.detach().unsqueeze(0).repeat(num_twins, *([1] * p.dim())))
-                for name, p in self.model_params.items()
-            }
-        self._call = _Objective(world_model, loss_module, self.index)
-        self._call_params = {f"model.{name}": p for name, p in self._stacked.items()}
+            stacked = TensorDict.from_module(world_model).select(*self._keys).detach()
+            stacked = stacked.expand(num_twins).clone()
+        self._stacked = stacked.apply(nn.Parameter)  # [T]: one leaf parameter per entry
         self._vmapped = torch.vmap(self._one, in_dims=(0, 0, None))
 
     def parameters(self) -> list[nn.Parameter]:
-        return list(self._stacked.values())
+        return [self._stacked.get(key) for key in self._keys]
 
     def _leaf_names(self) -> list[str]:
-        return list(self._stacked)
+        return list(self.model_params)
 
     def canonical(self) -> dict[str, torch.Tensor]:
-        return dict(self._stacked)
+        return dict(zip(self.model_params, self.parameters()))
 
-    def _one(self, params, hyper, batch):
-        return functional_call(self._call, params, (batch, hyper), strict=False)
+    def _one(self, params: TensorDictBase, hyper: torch.Tensor, batch: TensorDictBase):
+        """One twin's loss and batch statistics (``params``, ``hyper``: that twin's)."""
+        with params.to_module(self.world_model):
+            nll = -self.world_model.agent_log_prob(batch)
+            mask = self.loss_module.valid_mask(batch)
+            coefficients = {name: hyper[i] for name, i in self.index.items()}
+            mean, worst = column_stats(nll, mask)
+            return self.loss_module.objective(nll, mask, **coefficients), mean, worst
 
     def step(self, batch: TensorDictBase, prepared: torch.Tensor):
-        objective, mean, worst = self._vmapped(self._call_params, prepared, batch)
+        objective, mean, worst = self._vmapped(self._stacked, prepared, batch)
         return objective.sum(), mean, worst
 
 
-class _Objective(nn.Module):
-    """One twin's loss; its ``model`` parameters are swapped in by ``functional_call``."""
-
-    def __init__(
-        self,
-        world_model: nn.Module,
-        loss_module: LossModule,
-        index: dict[str, int | torch.Tensor],
-    ) -> None:
-        super().__init__()
-        self.model = world_model
-        # Not submodules: only the world model's parameters are swapped.
-        object.__setattr__(self, "_loss", loss_module)
-        object.__setattr__(self, "_index", index)
-
-    def forward(self, batch: TensorDictBase, hyper: torch.Tensor):
-        nll = -self.model.agent_log_prob(batch)
-        mask = self._loss.valid_mask(batch)
-        coefficients = {name: hyper[i] for name, i in self._index.items()}
-        mean, worst = column_stats(nll, mask)
-        return self._loss.objective(nll, mask, **coefficients), mean, worst
-
-
 class BatchedTwins(_TwinsBase):
-    """The twins as ``T`` times the agents of agent-batched copies of the group models.
+    """The twins as ``T`` times the agents of the model's stacked copy (``stacked(T)``).
 
     A single-agent model becomes one model with ``T`` agents; a group of ``A`` agents (also
     each group of a :class:`~torchrl_bv.modules.MultiGroupWorldModel`) becomes one group of
-    ``T A`` agents, twin ``t`` owning agents ``t A .. t A + A - 1``. The optimiser sees
-    ``[T, *model_shape]`` leaves (t-Adam then reduces over each twin's, and each agent's,
-    own slice, as for separate models); for a group, the copy's ``[T A, ...]`` weights are
-    persistent views of those leaves.
+    ``T A`` agents, twin ``t`` owning agents ``t A .. t A + A - 1``
+    (:meth:`GaussianWorldModel.stacked <torchrl_bv.modules.GaussianWorldModel.stacked>`).
+    The optimiser sees ``[T, *model_shape]`` leaves (t-Adam then reduces over each twin's,
+    and each agent's, own slice, as for separate models); for a group, the copy's
+    ``[T A, ...]`` weights are persistent views of those leaves.
     """
 
     def __init__(
@@ -372,29 +330,22 @@ class BatchedTwins(_TwinsBase):
     ) -> None:
         super().__init__(world_model, loss_module, names, num_twins)
         self._subs = world_model.submodels()
-        copies = [self._copy(sub, num_twins) for sub in self._subs]
-        if isinstance(world_model, MultiGroupWorldModel):
-            groups = world_model.groups.keys()
-            self.twin: nn.Module = MultiGroupWorldModel(dict(zip(groups, copies)))
-        else:
-            (self.twin,) = copies
-        self._copies = copies
-        self.refresh_normalizers()
+        # The model's own T-learner copy: its options, keys and activations are kept by
+        # construction (NotImplementedError for state it cannot stack).
+        self.twin: nn.Module = world_model.stacked(num_twins)
+        self._copies = self.twin.submodels()
         twin_params = dict(self.twin.named_parameters())
         if set(twin_params) != set(self.model_params):
             raise ValueError(
                 "BatchedTwins: the batched copy does not mirror the model's parameters"
             )
         self._leaves: dict[str, nn.Parameter] = {}
-        with torch.no_grad():
-            for name, p in self.model_params.items():
-                own = twin_params[name]
-                value = p.detach().unsqueeze(0).expand(num_twins, *p.shape)
-                if self.layout[name][1] is None:  # single agent: the copy's own [T, ...] weights
-                    self._leaves[name] = own
-                    own.copy_(value.reshape(own.shape))
-                else:  # [2 A, ...] agents: a [2, A, ...] leaf, viewed by the copy
-                    self._leaves[name] = nn.Parameter(value.clone())
+        for name, p in self.model_params.items():
+            own = twin_params[name]
+            if self.layout[name][1] is None:  # single agent: the copy's own [T, ...] weights
+                self._leaves[name] = own
+            else:  # [T A, ...] agents: a [T, A, ...] leaf, viewed by the copy
+                self._leaves[name] = nn.Parameter(own.detach().view(num_twins, *p.shape))
         with torch.enable_grad():  # the views must carry the gradient to their leaves
             for name, leaf in self._leaves.items():
                 if leaf is not twin_params[name]:
@@ -403,34 +354,25 @@ class BatchedTwins(_TwinsBase):
                     module._parameters[attr] = leaf.view(twin_params[name].shape)
         self._columns = [sub.num_columns for sub in self._subs]
 
-    @staticmethod
-    def _copy(model: GaussianWorldModel, num_twins: int) -> GaussianWorldModel:
-        agents = 1 if model.n_agents is None else model.n_agents
-        twin = GaussianWorldModel(
-            model.observation_dim,
-            model.action_dim,
-            n_agents=num_twins * agents,
-            discrete_actions=model.discrete_actions,
-            hidden_sizes=model.net.hidden_sizes,
-            predict_delta=model.predict_delta,
-            min_log_std=model.min_log_std,
-            max_log_std=model.max_log_std,
-            normalizer_eps=model.input_normalizer.eps,
-        )
-        twin.net.activations = copy.deepcopy(model.net.activations)
-        reference = next(model.parameters())
-        return twin.to(device=reference.device, dtype=reference.dtype)
-
     @classmethod
     def supports(cls, world_model: nn.Module) -> bool:
-        """A :class:`GaussianWorldModel` (or a :class:`MultiGroupWorldModel` of them)."""
-        if type(world_model) is MultiGroupWorldModel:
+        """A :class:`GaussianWorldModel` (or a :class:`MultiGroupWorldModel` of them).
+
+        Subclasses too, as long as their columns come from ``log_prob`` (the batched step
+        calls the stacked copy's ``log_prob``): a model whose group overrides
+        ``agent_log_prob`` runs through :class:`VmapTwins`.
+        """
+        if isinstance(world_model, MultiGroupWorldModel):
             subs = world_model.submodels()
-        elif type(world_model) is GaussianWorldModel:
+        elif isinstance(world_model, GaussianWorldModel):
             subs = [world_model]
         else:
             return False
-        return all(type(sub) is GaussianWorldModel for sub in subs)
+        return all(
+            isinstance(sub, GaussianWorldModel)
+            and type(sub).agent_log_prob is GaussianWorldModel.agent_log_prob
+            for sub in subs
+        )
 
     @torch.no_grad()
     def refresh_normalizers(self) -> None:
@@ -438,7 +380,9 @@ class BatchedTwins(_TwinsBase):
         for sub, twin in zip(self._subs, self._copies):
             for name in ("input_normalizer", "target_normalizer"):
                 src, dst = getattr(sub, name), getattr(twin, name)
-                dst.set_statistics(*(self._per_twin(t, 0, sub) for t in (src.loc, src.scale)))
+                dst.set_statistics(
+                    *(sub.repeat_for_learners(t, self.num_twins, 0) for t in (src.loc, src.scale))
+                )
 
     def parameters(self) -> list[nn.Parameter]:
         return list(self._leaves.values())
@@ -451,14 +395,6 @@ class BatchedTwins(_TwinsBase):
             name: leaf.view(self.num_twins, *self.model_params[name].shape)
             for name, leaf in self._leaves.items()
         }
-
-    def _per_twin(self, x: torch.Tensor, dim: int, model: GaussianWorldModel) -> torch.Tensor:
-        """``x`` for every twin: a new twin dim at ``dim`` (single agent), or the agents T times."""
-        twins = self.num_twins
-        x = x.unsqueeze(dim).expand(*x.shape[:dim], twins, *x.shape[dim:])
-        if model.n_agents is None:
-            return x
-        return x.reshape(*x.shape[:dim], twins * x.shape[dim + 1], *x.shape[dim + 2 :])
 
     def prepare(self, hyper: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per-column loss coefficients ``[T M]`` (twin-major) from ``hyper [T, n]``."""
@@ -478,7 +414,7 @@ class BatchedTwins(_TwinsBase):
             keys = sub.tensor_keys
             lp = twin.log_prob(
                 *(
-                    self._per_twin(batch.get(key), dim, sub)
+                    sub.repeat_for_learners(batch.get(key), self.num_twins, dim)
                     for key in (keys.observation, keys.action, keys.next_observation)
                 )
             )
@@ -493,7 +429,7 @@ class BatchedTwins(_TwinsBase):
         if mask is not None:
             mask = mask.unsqueeze(-2).expand(*batch_shape, self.num_twins, mask.shape[-1])
             mask = mask.reshape(*batch_shape, -1)
-        # Columns are reduced independently and summed: one call = base loss + sample loss.
+        # Columns are reduced independently and summed: one call = the sum of the T losses.
         objective = self.loss_module.objective(nll, mask, **prepared)
         mean, worst = column_stats(nll, mask)
         return objective, mean.view(self.num_twins, -1), worst.view(self.num_twins, -1)
@@ -512,9 +448,14 @@ def make_twins(
     batched_ok = BatchedTwins.supports(world_model)
     if vectorize == "batched" and not batched_ok:
         raise ValueError(
-            "vectorize='batched' needs a GaussianWorldModel or a MultiGroupWorldModel of them; "
-            f"use 'vmap' (or 'auto') for a {type(world_model).__name__}"
+            "vectorize='batched' needs a GaussianWorldModel or a MultiGroupWorldModel of them "
+            "(without an overridden agent_log_prob); use 'vmap' (or 'auto') for a "
+            f"{type(world_model).__name__}"
         )
     if vectorize == "batched" or (vectorize == "auto" and batched_ok):
-        return BatchedTwins(world_model, loss_module, names, num_twins)
+        try:
+            return BatchedTwins(world_model, loss_module, names, num_twins)
+        except NotImplementedError as err:  # a subclass whose state stacked() cannot stack
+            if vectorize == "batched":
+                raise ValueError(f"vectorize='batched': {err}; use 'vmap' (or 'auto')") from None
     return VmapTwins(world_model, loss_module, names, num_twins)

@@ -17,8 +17,8 @@ class MetaOptimizationError(TrainingError):
     status of a run whose finished model diverged.
 
     Examples:
-        >>> raise MetaOptimizationError("epoch 3: both twins are non-finite")
+        >>> raise MetaOptimizationError("epoch 3: every twin is non-finite")
         Traceback (most recent call last):
         ...
-        torchrl_bv.meta.errors.MetaOptimizationError: epoch 3: both twins are non-finite
+        torchrl_bv.meta.errors.MetaOptimizationError: epoch 3: every twin is non-finite
     """
