@@ -185,6 +185,42 @@ class Environment:
 
         return TensorDictSequential(resolve(self.partner)(operator_config), mpc)
 
+    def mpc_policy(
+        self,
+        world_model: Any,
+        planner: Mapping[str, Any],
+        *,
+        sample: bool = False,
+        operator_config: Mapping[str, Any] | None = None,
+    ) -> tuple[Any, Any]:
+        """(the real environment's policy, the :class:`~torchrl_bv.envs.MPCPolicy` in it).
+
+        A planner (``planner``: its ``name`` and the keywords of
+        :func:`~torchrl_bv.envs.make_planner`) on :meth:`model_env` of ``world_model``, as
+        :meth:`planning_policy` (``operator_config``: the run's ``dataset.operator``). What
+        ``torchrl-bv evaluate`` and :class:`~torchrl_bv.meta.ClosedLoopScore` fly.
+        """
+        from torchrl_bv.envs import MPCPolicy, make_planner
+
+        options = dict(planner)
+        name = options.pop("name", "cem")
+        mpc = MPCPolicy(make_planner(self.model_env(world_model, sample=sample), name, **options))
+        return self.planning_policy(mpc, operator_config or None), mpc
+
+    def non_default_options(self, env_kwargs: Mapping[str, Any] | None) -> dict[str, Any]:
+        """The entries of ``env_kwargs`` that differ from the schema's default options.
+
+        The planning reward reads the default observation layout, so a model trained on
+        other options cannot be planned with in the real environment.
+
+        Examples:
+            >>> pp = get_environment("predator_prey")
+            >>> pp.non_default_options({"radius": None, "knn_mode": "compact"})
+            {'knn_mode': 'compact'}
+        """
+        defaults = self.get_schema().default_kwargs
+        return {k: v for k, v in (env_kwargs or {}).items() if defaults.get(k, object()) != v}
+
     def score(self, episode: Any) -> dict[str, Any]:
         """The record of one real episode (:attr:`scorer`)."""
         return resolve(self.scorer)(episode)

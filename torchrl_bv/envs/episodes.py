@@ -19,6 +19,7 @@ and uniformly random predator moves (:func:`random_predators`).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from typing import Any
 
@@ -45,6 +46,7 @@ __all__ = [
     "random_actions",
     "random_predators",
     "run_episode",
+    "scored_episode",
     "scripted_controller",
     "scripted_predators",
     "timed_out",
@@ -188,6 +190,49 @@ def run_episode(
     rollout.set(KEYS.episode, torch.full((steps,), episode, dtype=torch.int64))
     rollout.set(KEYS.step, torch.arange(steps))
     return rollout
+
+
+def scored_episode(
+    environment: Any,
+    env: EnvBase,
+    policy: Any,
+    *,
+    seed: int,
+    max_steps: int,
+    episode: int = 0,
+    mpc: Any = None,
+) -> tuple[TensorDictBase, dict[str, Any]]:
+    """One seeded episode (:func:`run_episode`) and its record, as ``evaluation.json`` holds it.
+
+    The record is ``{"episode", "seed"}``, then the registry entry's score of the episode
+    (``environment.score(episode)``, e.g. ``return`` and ``steps``), its ``wall_seconds``
+    and, when the policy plans with ``mpc`` (an :class:`~torchrl_bv.envs.MPCPolicy`, whose
+    counters are reset first), the planning's ``planning_seconds`` (wall clock),
+    ``planning_cpu_seconds`` (CPU time of this process), ``model_calls_per_step``
+    (imagined steps per real step, each one batched model call) and ``model_batch``.
+
+    Examples:
+        >>> from torchrl_bv.environments import get_environment
+        >>> lander = get_environment("lunar_lander")
+        >>> env = lander.make_real_env()
+        >>> _, record = scored_episode(lander, env, random_actions(env), seed=3, max_steps=5)
+        >>> record["episode"], record["seed"], record["steps"], "planning_seconds" in record
+        (0, 3, 5, False)
+        >>> env.close()
+    """
+    if mpc is not None:
+        mpc.reset_timing()
+    begin = time.perf_counter()
+    rollout = run_episode(env, policy, seed=seed, max_steps=max_steps, episode=episode)
+    record: dict[str, Any] = {"episode": episode, "seed": seed}
+    record.update(environment.score(rollout))
+    record["wall_seconds"] = time.perf_counter() - begin
+    if mpc is not None:
+        record["planning_seconds"] = mpc.planning_seconds
+        record["planning_cpu_seconds"] = mpc.planning_cpu_seconds
+        record["model_calls_per_step"] = mpc.env.model_calls / mpc.planning_calls
+        record["model_batch"] = mpc.env.model_samples / mpc.env.model_calls
+    return rollout, record
 
 
 def timed_out(episode: TensorDictBase) -> bool:

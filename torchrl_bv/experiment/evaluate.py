@@ -30,7 +30,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -227,24 +226,20 @@ def _planner_policy(
     environment: Environment, model: nn.Module, run_cfg: DictConfig, cfg: DictConfig
 ) -> tuple[Any, Any]:
     """(the real environment's policy, the MPCPolicy in it) for a run's model."""
-    from torchrl_bv.envs import MPCPolicy, make_planner
-
     planner = OmegaConf.to_container(cfg.planner)
     assert isinstance(planner, dict)
-    name = planner.pop("name")
-    dream = environment.model_env(model, sample=bool(cfg.sample))
-    mpc = MPCPolicy(make_planner(dream, name, **planner))
     operator = run_cfg.dataset.get("operator")
     operator_config = OmegaConf.to_container(operator) if operator is not None else None
-    return environment.planning_policy(mpc, operator_config or None), mpc
+    return environment.mpc_policy(
+        model, planner, sample=bool(cfg.sample), operator_config=operator_config
+    )
 
 
 def _check_reference_world(run: RunDirectory, run_cfg: DictConfig, env: Environment) -> None:
     """Refuses a run trained on other environment options than the planning reward reads."""
-    defaults = env.get_schema().default_kwargs
     env_kwargs = OmegaConf.to_container(run_cfg.dataset.get("env_kwargs", {}))
     assert isinstance(env_kwargs, dict)
-    changed = {k: v for k, v in env_kwargs.items() if defaults.get(k, object()) != v}
+    changed = env.non_default_options(env_kwargs)
     if changed:
         raise ConfigError(
             f"{run.path}: evaluate plans in the reference {env.name} world with its default "
@@ -385,7 +380,7 @@ def _saved_episodes(path: Path, settings: dict[str, Any], overwrite: bool) -> li
 
 
 def _evaluate_target(target: _Target, cfg: DictConfig) -> Path:
-    from torchrl_bv.envs.episodes import run_episode
+    from torchrl_bv.envs.episodes import scored_episode
 
     environment = target.environment
     bar_keys = (environment.metrics[0].summary_key, "return_mean")  # shown by the bar
@@ -410,21 +405,15 @@ def _evaluate_target(target: _Target, cfg: DictConfig) -> Path:
         )
         try:
             for i in bar:
-                if mpc is not None:
-                    mpc.reset_timing()
-                begin = time.perf_counter()
-                episode = run_episode(
-                    env, policy, seed=int(cfg.seed) + i, max_steps=settings["max_steps"], episode=i
+                episode, record = scored_episode(
+                    environment,
+                    env,
+                    policy,
+                    seed=int(cfg.seed) + i,
+                    max_steps=settings["max_steps"],
+                    episode=i,
+                    mpc=mpc,
                 )
-                record: dict[str, Any] = {"episode": i, "seed": int(cfg.seed) + i}
-                record.update(environment.score(episode))
-                record["wall_seconds"] = time.perf_counter() - begin
-                if mpc is not None:
-                    record["planning_seconds"] = mpc.planning_seconds
-                    record["planning_cpu_seconds"] = mpc.planning_cpu_seconds
-                    # imagined steps per real step, each one batched model call
-                    record["model_calls_per_step"] = mpc.env.model_calls / mpc.planning_calls
-                    record["model_batch"] = mpc.env.model_samples / mpc.env.model_calls
                 if target.model is not None:
                     record.update(_open_loop_error(target.model, episode, horizons))
                 episodes.append(record)
