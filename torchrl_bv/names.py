@@ -63,6 +63,12 @@ class EpochLogKeys:
         train_mean_branch: share of the epoch's mini-batches (and model columns) on the
             mean branch of a loss with a switch, SPMO's ``L_mean >= alpha L_worst``
             (fixed-alpha trainer only; absent for losses without one).
+        meta_env_steps: real-environment steps the meta-objective ran in this epoch, over
+            all its rounds and twins (a closed-loop meta-objective,
+            :class:`~torchrl_bv.meta.ClosedLoopScore`; absent for the others). The run's
+            total is the sum over epochs.
+        meta_planning_seconds: CPU seconds the meta-objective's planner took in this epoch
+            (as ``meta_env_steps``).
     """
 
     epoch: str = "epoch"
@@ -80,6 +86,8 @@ class EpochLogKeys:
     val_nll_mean: str = "val_nll_mean"
     val_nll_worst: str = "val_nll_worst"
     train_mean_branch: str = "train_mean_branch"
+    meta_env_steps: str = "meta_env_steps"
+    meta_planning_seconds: str = "meta_planning_seconds"
 
     @staticmethod
     def tracked(name: str) -> str:

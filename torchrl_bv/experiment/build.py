@@ -6,6 +6,7 @@ Everything user-facing fails here, before data are collected or a model trains, 
 
 from __future__ import annotations
 
+import inspect
 import logging
 import numbers
 from typing import Any
@@ -95,6 +96,8 @@ def validate_config(cfg: DictConfig) -> None:
             )
     if "num_sequences" in mo and mo.num_sequences is not None:
         _int_at_least(cfg, "meta_objective.num_sequences", 1)
+    if str(mo.get("_target_", "")).endswith(".ClosedLoopScore"):  # meta_objective=closed_loop
+        _check_closed_loop(mo)
     if "split" in cfg and cfg.split.by not in SPLITS:
         raise ConfigError(f"split.by: expected one of {', '.join(SPLITS)}, got {cfg.split.by!r}.")
     if "split" in cfg:
@@ -124,6 +127,26 @@ def validate_config(cfg: DictConfig) -> None:
         coef = cfg.meta.entropy_coef
         if not _is_real(coef) or not 0.0 <= float(coef) < float("inf"):
             raise ConfigError(f"meta.entropy_coef: expected a finite number >= 0, got {coef!r}.")
+
+
+def _check_closed_loop(mo: DictConfig) -> None:
+    """The options of the closed-loop meta-objective, refused as ``meta_objective.<key>``."""
+    from torchrl_bv.meta.closed_loop import check_closed_loop_options
+
+    options = OmegaConf.to_container(mo, resolve=True)
+    assert isinstance(options, dict)
+    options = {k: v for k, v in options.items() if not str(k).startswith("_")}
+    known = inspect.signature(check_closed_loop_options).parameters
+    for key in options:
+        if key not in known:
+            raise ConfigError(
+                f"meta_objective.{key}: not an option of the closed-loop meta-objective; "
+                f"expected among {', '.join(known)}."
+            )
+    try:
+        check_closed_loop_options(**options)
+    except ValueError as err:
+        raise ConfigError(f"meta_objective.{err}") from None
 
 
 def check_splits(cfg: DictConfig, splits: Any) -> None:

@@ -2,6 +2,7 @@
 
 from torchrl_bv.meta._base import LOG_KEYS, EpochLogKeys
 from torchrl_bv.meta._twins import per_agent_names
+from torchrl_bv.meta.closed_loop import ClosedLoopScore
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.fixed import FixedAlphaTrainer
 from torchrl_bv.meta.objectives import (
@@ -20,6 +21,7 @@ __all__ = [
     "LOG_KEYS",
     "SHIFTS",
     "BetaMetaPolicy",
+    "ClosedLoopScore",
     "ColumnMetaObjective",
     "EpochLogKeys",
     "FixedAlphaTrainer",

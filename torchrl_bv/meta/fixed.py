@@ -14,6 +14,7 @@ from torchrl.objectives import LossModule
 from torchrl_bv.meta._base import LOG_KEYS, EpochTrainerBase, column_stats
 from torchrl_bv.meta._twins import learner_groups
 from torchrl_bv.meta.errors import MetaOptimizationError
+from torchrl_bv.meta.objectives import announce_round, objective_stats
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 
@@ -133,6 +134,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
                 f"epoch {self.epoch}: the training loss became NaN/inf; lower lr or check the "
                 "data for NaN/inf"
             )
+        announce_round(self.meta_objective, self.epoch)  # one round per epoch (closed loop)
         stats = {
             LOG_KEYS.mean("alpha"): _coefficient(loss, "alpha"),
             LOG_KEYS.train_nll_mean: float(mean_sum.mean() / len(batches)),
@@ -145,6 +147,7 @@ class FixedAlphaTrainer(EpochTrainerBase):
         if branch:
             stats[LOG_KEYS.train_mean_branch] = float(torch.stack(branch).mean())
         stats.update(self._validation_statistics(val_data))
+        stats.update(objective_stats(self.meta_objective))  # e.g. a closed-loop objective's cost
         return stats
 
     def state_dict(self) -> dict[str, Any]:

@@ -40,7 +40,9 @@ __all__ = [
     "OpenLoopError",
     "OpenLoopNLL",
     "WeightedMeanWorst",
+    "announce_round",
     "nll_statistics",
+    "objective_stats",
 ]
 
 #: Accepted values of the ``shift`` option of the meta-objectives.
@@ -57,6 +59,14 @@ class MetaObjective(Protocol):
     decision per agent: that optional capability is :class:`ColumnMetaObjective`, and the
     objectives of this module have it. It is not part of this protocol, so a plain
     function still is a :class:`MetaObjective`.
+
+    Two more optional methods serve objectives that change from round to round or cost
+    something to compute (:class:`~torchrl_bv.meta.ClosedLoopScore`):
+    ``begin_round(index: int)``, called by the trainers (:func:`announce_round`) before
+    the twins of meta round ``index`` are scored (the fixed-alpha trainer: once per epoch,
+    ``index`` = the epoch), so that every twin of a round is scored alike; and
+    ``stats() -> dict[str, float]``, merged into the trainers' epoch statistics
+    (:func:`objective_stats`).
 
     Examples:
         >>> isinstance(lambda model, data: 0.0, MetaObjective)
@@ -86,6 +96,40 @@ class ColumnMetaObjective(MetaObjective, Protocol):
     def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
         """Per-column values ``[M]`` of ``world_model`` on ``data`` (lower is better)."""
         ...
+
+
+def announce_round(objective: object, index: int) -> None:
+    """Calls ``objective.begin_round(index)`` if the objective has that method.
+
+    Examples:
+        >>> class Seen:
+        ...     def begin_round(self, index):
+        ...         self.index = index
+        >>> objective = Seen()
+        >>> announce_round(objective, 3)
+        >>> objective.index
+        3
+        >>> announce_round(lambda model, data: 0.0, 3)  # no such method: nothing happens
+    """
+    hook = getattr(objective, "begin_round", None)
+    if callable(hook):
+        hook(index)
+
+
+def objective_stats(objective: object) -> dict[str, float]:
+    """``objective.stats()`` as floats, or ``{}`` if the objective has no such method.
+
+    Examples:
+        >>> class Costly:
+        ...     def stats(self):
+        ...         return {"meta_env_steps": 50}
+        >>> objective_stats(Costly()), objective_stats(None)
+        ({'meta_env_steps': 50.0}, {})
+    """
+    hook = getattr(objective, "stats", None)
+    if not callable(hook):
+        return {}
+    return {str(name): float(value) for name, value in hook().items()}
 
 
 def _check_batch_size(batch_size: int) -> int:

@@ -23,6 +23,7 @@ from torchrl_bv.meta._twins import (
     per_agent_names,
 )
 from torchrl_bv.meta.errors import MetaOptimizationError
+from torchrl_bv.meta.objectives import announce_round, objective_stats
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
@@ -387,10 +388,12 @@ class TwinMetaOptimizer(EpochTrainerBase):
         size = len(batches) if self.meta_every is None else self.meta_every
         update = self.epoch >= self.warmup_epochs
         rounds = []
+        per_epoch = -(-len(batches) // size)  # meta rounds per epoch, the same every epoch
         for start in range(0, len(batches), size):
             if start:
                 samples = self._draw()
             chunk = batches[start : start + size]
+            announce_round(self.meta_objective, self.epoch * per_epoch + start // size)
             rounds.append(self._round(chunk, val_data, samples, update_policy=update))
         last = rounds[-1]
         winners = torch.stack([r["winners"] for r in rounds])
@@ -427,6 +430,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
             }
         )
         stats.update(self._validation_statistics(val_data))
+        stats.update(objective_stats(self.meta_objective))  # e.g. a closed-loop objective's cost
         return stats
 
     # ------------------------------------------------------------ state
