@@ -13,6 +13,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._twins import check_policy_ranges, coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
+from torchrl_bv.meta.objectives import announce_round, objective_stats
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
@@ -442,10 +443,12 @@ class TwinMetaOptimizer(EpochTrainerBase):
         size = len(batches) if self.meta_every is None else self.meta_every
         update = self.epoch >= self.warmup_epochs
         rounds = []
+        per_epoch = -(-len(batches) // size)  # meta rounds per epoch, the same every epoch
         for start in range(0, len(batches), size):
             if start:
                 samples = self._draw()
             chunk = batches[start : start + size]
+            announce_round(self.meta_objective, self.epoch * per_epoch + start // size)
             rounds.append(self._round(chunk, val_data, samples, update_policy=update))
         last = rounds[-1]
         winners = torch.stack([r["winners"] for r in rounds])
@@ -482,6 +485,7 @@ class TwinMetaOptimizer(EpochTrainerBase):
             }
         )
         stats.update(self._validation_statistics(val_data))
+        stats.update(objective_stats(self.meta_objective))  # e.g. a closed-loop objective's cost
         return stats
 
     # ------------------------------------------------------------ state
