@@ -47,6 +47,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, EnvBase, GymEnv, InitTracker, SerialEnv, TransformedEnv
 from tqdm.auto import tqdm
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.data.episodes import complete_transitions, whole_episodes
 from torchrl_bv.data.errors import CollectionError
 from torchrl_bv.data.keys import KEYS
@@ -122,7 +123,7 @@ def _config(cls: type, value: Any, name: str) -> Any:
 
 
 def _check_size(size: int) -> None:
-    if not isinstance(size, int) or isinstance(size, bool) or size < 1:
+    if not is_int(size) or size < 1:
         raise CollectionError(None, f"size: expected an integer >= 1, got {size!r}")
 
 
@@ -384,7 +385,7 @@ def collect_predator_prey(
         raise CollectionError(
             None, f"operator: predator-prey is driven by the scripted controllers, got {operator!r}"
         )
-    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+    if not is_int(num_envs) or num_envs < 1:
         raise CollectionError(None, f"num_envs: expected an integer >= 1, got {num_envs!r}")
     env_kwargs = dict(env_kwargs or {})
     unknown = sorted(set(env_kwargs) - set(_PREDATOR_PREY.default_kwargs))

@@ -39,6 +39,7 @@ from importlib import metadata as importlib_metadata
 from types import ModuleType
 from typing import Any
 
+from torchrl_bv._checks import is_int, is_real
 from torchrl_bv.data.errors import CollectionError
 
 __all__ = [
@@ -118,16 +119,12 @@ def _observation_options(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     options = _with_defaults(OBSERVATION_DEFAULTS, kwargs)
     for name in ("num_agent_neighbors", "num_landmark_neighbors"):
         value = options[name]
-        if value is not None and (
-            not isinstance(value, int) or isinstance(value, bool) or value < 1
-        ):
+        if value is not None and (not is_int(value) or value < 1):
             raise CollectionError(
                 None, f"env_kwargs.{name}: expected null or an integer >= 1, got {value!r}"
             )
     radius = options["radius"]
-    if radius is not None and (
-        isinstance(radius, bool) or not isinstance(radius, int | float) or not 0 < radius < 1e30
-    ):
+    if radius is not None and (not is_real(radius) or not 0 < radius < 1e30):
         raise CollectionError(
             None, f"env_kwargs.radius: expected null or a finite number > 0, got {radius!r}"
         )

@@ -24,6 +24,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.data.errors import WindowError
 from torchrl_bv.data.keys import KEYS
 
@@ -60,7 +61,7 @@ def window_starts(data: TensorDictBase, *, horizon: int) -> torch.Tensor:
         >>> window_starts(example_transitions(episode_length=[3, 4]), horizon=3).tolist()
         [0, 3, 4]
     """
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+    if not is_int(horizon) or horizon < 1:
         raise WindowError(None, f"horizon: expected an integer >= 1, got {horizon!r}")
     n = data.shape[0]
     if n < horizon:
