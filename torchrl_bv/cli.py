@@ -44,7 +44,7 @@ from torchrl_bv.environments import ENV_NAMES
 
 __all__ = ["main"]
 
-PROG = "torchrl-bv"
+PROG = "torchrl-bv"  # the same as torchrl_bv.experiment.hydra_glue.PROG
 COMMANDS = ("collect", "train", "sweep", "tune", "evaluate", "report")
 USAGE = f"""usage: {PROG} {{collect,train,sweep,tune,evaluate,report}} [ARGS...]
 
@@ -76,31 +76,6 @@ _INTERRUPTED = {  # what Ctrl-C leaves behind, per command
 }
 
 
-def _user_error_types() -> tuple[type[BaseException], ...]:
-    """Exception classes that are the user's doing (printed as one line)."""
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
-
-    from torchrl_bv.experiment.errors import ExperimentError
-    from torchrl_bv.files import LockHeldError
-
-    # OSError: a path the user named cannot be created or read (permissions, a file in
-    # the way, a missing parent, a full disk); HYDRA_FULL_ERROR=1 still shows the traceback.
-    types: list[type[BaseException]] = [
-        ExperimentError,
-        HydraException,
-        OmegaConfBaseException,
-        OSError,
-        LockHeldError,
-    ]
-    from torchrl_bv.data import DatasetError
-    from torchrl_bv.meta import MetaOptimizationError
-    from torchrl_bv.trainers import CheckpointError
-
-    types += [DatasetError, CheckpointError, MetaOptimizationError]
-    return tuple(types)
-
-
 def _group_options(config_path: str) -> list[str]:
     """The choices of the config group of ``config_path`` (e.g. ``recipe/lunar_lander/foo``)."""
     from torchrl_bv.recipes import RECIPES_DIR
@@ -116,6 +91,15 @@ _LAUNCHER_PLUGINS = {
     "ray": "pip install 'torchrl_bv[ray]'",
     "submitit_slurm": "pip install 'torchrl_bv[slurm]'",
     "joblib": "pip install hydra-joblib-launcher",
+}
+# The launchers of recipes/hydra/launcher/ and the plugin (module, _LAUNCHER_PLUGINS key)
+# each needs; ray.yaml is the project's own config of the Ray launcher, so a missing plugin
+# shows as a missing module, not as a missing config.
+_RECIPE_LAUNCHERS = {
+    "local": ("hydra_plugins.hydra_joblib_launcher", "joblib"),
+    "ray": ("hydra_plugins.hydra_ray_launcher", "ray"),
+    "ray_local": ("hydra_plugins.hydra_ray_launcher", "ray"),
+    "slurm": ("hydra_plugins.hydra_submitit_launcher", "submitit_slurm"),
 }
 _NOISE = ("object_type=", "reference_type=", "Set the environment variable", "provider=")
 
@@ -193,137 +177,35 @@ def _one_line(err: BaseException) -> str:
     return " ".join(parts) if parts else type(err).__name__
 
 
-@contextlib.contextmanager
-def _patched_argv_env(argv: list[str]) -> Iterator[None]:
-    """Hydra reads ``sys.argv``; ``HYDRA_FULL_ERROR`` makes it raise so we format errors."""
-    old_argv, old_env = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
-    sys.argv = argv
-    os.environ["HYDRA_FULL_ERROR"] = "1"
-    try:
-        yield
-    finally:
-        sys.argv = old_argv
-        if old_env is None:
-            os.environ.pop("HYDRA_FULL_ERROR", None)
-        else:
-            os.environ["HYDRA_FULL_ERROR"] = old_env
+def _glue() -> Any:
+    """:mod:`torchrl_bv.experiment.hydra_glue`, imported when a command needs it."""
+    from torchrl_bv.experiment import hydra_glue
 
-
-class _UserAbort(BaseException):
-    """Carries a user error of a single run past Hydra's ``run_job`` (which catches Exception).
-
-    Hydra would otherwise print "Error executing job with overrides: ..." before our line.
-    ``job`` names the failed run of a sweep.
-    """
-
-    def __init__(self, error: BaseException, job: str | None = None) -> None:
-        super().__init__(str(error))
-        self.error = error
-        self.job = job
-
-
-class _JobLineFilter:
-    """``sys.stderr`` of a sweep without Hydra's "Error executing job with overrides" line.
-
-    A failed run of a multirun is re-raised by Hydra after that line; the CLI prints one
-    line instead, naming the run (``job``) and the error.
-    """
-
-    PREFIX = "Error executing job with overrides: "
-
-    def __init__(self, stream: Any) -> None:
-        self._stream = stream
-        self.job: str | None = None
-
-    def write(self, text: str) -> int:
-        if text.startswith(self.PREFIX):
-            overrides = text[len(self.PREFIX) :].strip().strip("[]").replace("'", "")
-            kept = [o for o in overrides.split(", ") if not o.startswith("resume=")]
-            self.job = " ".join(kept)
-            return len(text)
-        return self._stream.write(text)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._stream, name)
-
-
-def _guard(task: Callable[[Any], Any], cfg: Any) -> Any:
-    """Runs a task; in a sweep, a diverged run (exit status 3) is logged and the sweep goes on."""
-    import logging
-
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.types import RunMode
-
-    from torchrl_bv.experiment.errors import RunDivergedError
-
-    try:
-        return task(cfg)
-    except _user_error_types() as err:
-        if HydraConfig.get().mode == RunMode.RUN:
-            raise _UserAbort(err) from err
-        if getattr(err, "exit_status", None) == RunDivergedError.exit_status:
-            logging.getLogger(PROG).warning("%s: %s", HydraConfig.get().runtime.output_dir, err)
-            return None
-        raise
+    return hydra_glue
 
 
 def _train_task(cfg: Any) -> Any:
     from torchrl_bv.experiment.train import train_task
 
-    return _guard(train_task, cfg)
+    return _glue().guard(train_task, cfg)
 
 
 def _collect_task(cfg: Any) -> Any:
     from torchrl_bv.experiment.collect import collect_task
 
-    return _guard(collect_task, cfg)
+    return _glue().guard(collect_task, cfg)
 
 
 def _evaluate_task(cfg: Any) -> Any:
     from torchrl_bv.experiment.closed_loop import evaluate_task
 
-    return _guard(evaluate_task, cfg)
-
-
-def _check_flags(command: str, args: Sequence[str]) -> None:
-    """An unknown ``--option`` gets one line instead of Hydra's whole usage text."""
-    from hydra._internal.utils import get_args_parser
-
-    from torchrl_bv.experiment.errors import ConfigError
-
-    _, unknown = get_args_parser().parse_known_args(list(args))
-    for arg in unknown:
-        if arg.startswith("-"):
-            raise ConfigError(
-                f"unknown option {arg!r}; settings are key=value overrides "
-                f"(`{PROG} {command} --help` lists them)."
-            )
+    return _glue().guard(evaluate_task, cfg)
 
 
 def _run_hydra(
     command: str, config_name: str, task: Callable[[Any], Any], args: Sequence[str]
 ) -> int:
-    import hydra
-
-    from torchrl_bv.experiment.evaluate_schema import register_evaluate_schema
-    from torchrl_bv.experiment.rundir import register_resolvers
-    from torchrl_bv.experiment.schema import register_schemas
-    from torchrl_bv.recipes import SEARCH_PATH
-
-    _check_flags(command, args)
-    register_schemas()
-    register_evaluate_schema()
-    register_resolvers()
-    entry = hydra.main(config_path=SEARCH_PATH, config_name=config_name, version_base="1.3")(task)
-    jobs = _JobLineFilter(sys.stderr)
-    with _patched_argv_env([f"{PROG} {command}", *args]), contextlib.redirect_stderr(jobs):
-        try:
-            entry()
-        except _user_error_types() as err:
-            if jobs.job is None:
-                raise
-            raise _UserAbort(err, job=f"run {jobs.job}") from err
-    return 0
+    return _glue().run_hydra(command, config_name, task, args)
 
 
 class _Terminated(KeyboardInterrupt):
@@ -369,19 +251,13 @@ def has_module(name: str) -> bool:
 def hydra_quote(value: str, quote: str = "'") -> str:
     r"""``value`` as a quoted Hydra override value (any character allowed inside).
 
-    Hydra escapes only the quote and the backslashes before a quote or at the end.
+    :func:`torchrl_bv.experiment.hydra_glue.hydra_quote`, kept here for its old import path.
 
     Examples:
-        >>> hydra_quote("runs/ll/seed=3,profile=smoke")
-        "'runs/ll/seed=3,profile=smoke'"
         >>> print(hydra_quote("it's\\"))
         'it\'s\\'
-        >>> print(hydra_quote("/my data", '"'))
-        "/my data"
     """
-    pattern = "(\\\\*)(" + re.escape(quote) + "|\\Z)"
-    body = re.sub(pattern, lambda m: m.group(1) * 2 + ("\\" + quote if m.group(2) else ""), value)
-    return f"{quote}{body}{quote}"
+    return _glue().hydra_quote(value, quote)
 
 
 def _shell_override(key: str, value: str) -> str:
@@ -447,23 +323,56 @@ def _train_args(args: list[str]) -> list[str]:
     ]
 
 
+_INSPECT_FLAGS = (  # Hydra's flags that show something instead of running
+    *("--cfg", "-c", "--info", "-i"),
+    *("--help", "-h", "--hydra-help", "--shell-completion"),
+)
+
+
 def _sweep_args(args: list[str]) -> list[str]:
-    """Multirun with local parallel processes unless a launcher is named; resume by default."""
-    inspect = ("--cfg", "-c", "--info", "-i", "--help", "-h", "--hydra-help", "--shell-completion")
-    extra = [] if any(a in inspect for a in args) else ["--multirun"]
+    """Multirun with local parallel processes unless a launcher is named; resume by default.
+
+    The added overrides go before the first of the user's (after flags such as ``--help``),
+    so that the overrides stay one group for Hydra's parser; ``--help`` shows the sweep's
+    help (``hydra/help=sweep``) and ``--hydra-help``, which composes no run configuration,
+    gets no ``resume=true``.
+
+    Examples:
+        >>> _sweep_args(["seed=0,1", "hydra/launcher=basic"])
+        ['--multirun', 'resume=true', 'seed=0,1', 'hydra/launcher=basic']
+        >>> _sweep_args(["--hydra-help", "hydra/launcher=basic"])
+        ['--hydra-help', 'hydra/launcher=basic']
+    """
+    flags = [a for a in args if a in _INSPECT_FLAGS]
+    extra = [] if flags else ["--multirun"]
     named = any(a.split("=", 1)[0].lstrip("+") == "hydra/launcher" for a in args)
     if not named and has_module("hydra_plugins.hydra_joblib_launcher"):
         extra.append("hydra/launcher=local")
-    if not any(a.split("=", 1)[0] == "resume" for a in args):
+    if any(f in ("--help", "-h") for f in flags):
+        extra.append("hydra/help=sweep")
+    if "--hydra-help" not in flags and not any(a.split("=", 1)[0] == "resume" for a in args):
         extra.append("resume=true")
-    if "hydra/launcher=slurm" in args and not shutil.which("sbatch"):
-        from torchrl_bv.experiment.errors import ConfigError
+    from torchrl_bv.experiment.errors import ConfigError
 
+    launcher = next(
+        (a.split("=", 1)[1] for a in args if a.split("=", 1)[0].lstrip("+") == "hydra/launcher"),
+        None,
+    )
+    if launcher in _RECIPE_LAUNCHERS and not has_module(_RECIPE_LAUNCHERS[launcher][0]):
+        plugin = _RECIPE_LAUNCHERS[launcher][1]
+        raise ConfigError(
+            f"launcher {launcher!r} is not installed: {_LAUNCHER_PLUGINS[plugin]} "
+            "(hydra/launcher=local, ray_local, ray and slurm need a Hydra plugin)."
+        )
+    if launcher == "slurm" and not shutil.which("sbatch"):
         raise ConfigError(
             "hydra/launcher=slurm: no SLURM on this machine (sbatch is not on PATH); run the "
             "sweep from a login node of the cluster, or use hydra/launcher=local or ray_local."
         )
-    return [*extra, *args]
+    first = next((i for i, a in enumerate(args) if not a.startswith("-") and "=" in a), len(args))
+    if "--multirun" in extra:  # a flag: first, whatever the user's order
+        return [extra[0], *args[:first], *extra[1:], *args[first:]]
+    return [*args[:first], *extra, *args[first:]]
 
 
 def _evaluate_args(args: list[str]) -> list[str]:
@@ -556,8 +465,7 @@ def _report(args: list[str]) -> int:
 
 
 def _tune(args: list[str]) -> int:
-
-    from torchrl_bv.experiment.tune import TuneSettings, tune
+    from torchrl_bv.experiment.tune import TuneSettings, run_train_trial, tune
 
     defaults = TuneSettings()
     parser = _one_line_parser()(
@@ -589,31 +497,7 @@ def _tune(args: list[str]) -> int:
             parser.error(f"unrecognised argument {arg!r}; training settings are key=value")
     settings = TuneSettings(**{k: v for k, v in vars(ns).items() if k != "directory"})
 
-    def run_trial(trial_overrides, run_dir, callback):
-        from torchrl_bv.experiment.errors import RunDivergedError
-        from torchrl_bv.experiment.rundir import RunDirectory
-        from torchrl_bv.experiment.train import LOGGER_NAME, train_task
-        from torchrl_bv.report import read_scalar_csv
-        from torchrl_bv.trainers import scalars_dir
-
-        def task(cfg: Any) -> Any:
-            return _guard(lambda c: train_task(c, callbacks=[callback]), cfg)
-
-        hydra_args = [
-            *trial_overrides,
-            f"hydra.run.dir={hydra_quote(str(run_dir))}",
-            "resume=true",
-            "train.progress=false",
-        ]
-        try:
-            _run_hydra("train", "train", task, _train_args(hydra_args))
-        except _UserAbort as abort:
-            if not isinstance(abort.error, RunDivergedError):
-                raise
-        csv_file = scalars_dir(RunDirectory(run_dir).logs_dir, LOGGER_NAME) / "val_meta.csv"
-        return read_scalar_csv(csv_file)
-
-    summary = tune(ns.directory, overrides, run_trial, settings, verbose=True)
+    summary = tune(ns.directory, overrides, run_train_trial, settings, verbose=True)
     best = summary["best"]
     where = Path(ns.directory) / "tune.json"
     if best is None:
@@ -663,12 +547,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return USER_ERROR_STATUS
-    user_errors = _user_error_types()
+    glue = _glue()
+    user_errors = glue.user_error_types()
     debug = os.environ.get("HYDRA_FULL_ERROR") == "1"  # the user asked for tracebacks
     try:
         with _sigterm_as_interrupt():
             return _dispatch(argv)
-    except _UserAbort as abort:
+    except glue.UserAbort as abort:
         if debug:
             raise abort.error from None
         where = f"{abort.job}: " if abort.job else ""

@@ -12,8 +12,9 @@ The study lives in ``DIR/optuna.db`` (SQLite), every trial in ``DIR/trial_<n>``,
 state, epochs trained and seconds, the best trial and the total cost in model-epochs.
 Running the same command again continues: finished trials are kept, a trial killed while
 it trained is resumed from its last checkpoint with the value it was given, and new
-trials are asked for until ``trials`` are finished. (The sampler's random state is not
-stored, so a resumed study draws other values than an uninterrupted one would.)
+trials are asked for until ``trials`` are finished. Every new trial is drawn by a TPE
+sampler seeded from ``sampler_seed`` and the trial's number (:func:`trial_sampler_seed`),
+so a continued or resumed study draws exactly the values an uninterrupted one would.
 
 Optuna is an optional dependency: ``pip install "torchrl_bv[optuna]"``.
 """
@@ -29,11 +30,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from torchrl_bv._checks import check_int
 from torchrl_bv.experiment.errors import ConfigError
 from torchrl_bv.files import atomic_write_text
 from torchrl_bv.names import LOG_KEYS
 
-__all__ = ["TrialPruned", "TuneSettings", "tune"]
+__all__ = ["TrialPruned", "TuneSettings", "run_train_trial", "trial_sampler_seed", "tune"]
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +66,8 @@ class TuneSettings:
         param: the config key searched, e.g. ``loss.alpha``.
         low: lower end of the search interval.
         high: upper end of the search interval.
-        sampler_seed: seed of the TPE sampler.
+        sampler_seed: seed of the TPE sampler; trial ``n`` is drawn with
+            ``TPESampler(seed=trial_sampler_seed(sampler_seed, n))``.
         startup_trials: trials run to the end before the pruner may stop one
             (``MedianPruner(n_startup_trials=...)``).
         warmup_epochs: epochs of every trial before it may be pruned
@@ -82,18 +85,17 @@ class TuneSettings:
     last_epochs: int = 5
 
     def __post_init__(self) -> None:
-        for name in ("trials", "last_epochs"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(
-                    f"--{name.replace('_', '-')}: expected an integer >= 1, got {value!r}."
-                )
-        for name in ("startup_trials", "warmup_epochs", "sampler_seed"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ConfigError(
-                    f"--{name.replace('_', '-')}: expected an integer >= 0, got {value!r}."
-                )
+        for name, low in (
+            ("trials", 1),
+            ("last_epochs", 1),
+            ("startup_trials", 0),
+            ("warmup_epochs", 0),
+            ("sampler_seed", 0),
+        ):
+            try:
+                check_int(f"--{name.replace('_', '-')}", getattr(self, name), low=low)
+            except ValueError as err:
+                raise ConfigError(f"{err}.") from None
         if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
             raise ConfigError(
                 "--low/--high: expected finite numbers with low < high, got "
@@ -110,6 +112,69 @@ class TuneSettings:
 TrialRunner = Callable[
     [Sequence[str], Path, Callable[[int, dict[str, float]], None]], dict[int, float]
 ]
+
+
+TPE_STARTUP_TRIALS = 10  # TPESampler's default n_startup_trials: random draws before TPE
+
+
+def trial_sampler_seed(seed: int, number: int) -> int:
+    """The seed of the sampler that draws trial ``number`` of a study seeded with ``seed``.
+
+    Independent streams per trial (numpy's ``SeedSequence`` with the trial number as its
+    spawn key), so that trial ``n`` of seed ``s`` is not trial ``n - 1`` of seed ``s + 1``.
+
+    Examples:
+        >>> trial_sampler_seed(0, 0) == trial_sampler_seed(0, 0)
+        True
+        >>> len({trial_sampler_seed(s, n) for s in range(3) for n in range(3)})
+        9
+    """
+    import numpy as np
+
+    return int(np.random.SeedSequence(seed, spawn_key=(number,)).generate_state(1)[0])
+
+
+def _sampler(optuna: Any, seed: int, number: int) -> Any:
+    return optuna.samplers.TPESampler(
+        seed=trial_sampler_seed(seed, number), n_startup_trials=TPE_STARTUP_TRIALS
+    )
+
+
+def run_train_trial(
+    overrides: Sequence[str], run_dir: Path, callback: Callable[[int, dict[str, float]], None]
+) -> dict[int, float]:
+    """One trial as a ``torchrl-bv train`` run in this process: the CLI's :data:`TrialRunner`.
+
+    The run lives in ``run_dir`` (continued with ``resume=true`` when a killed earlier
+    process left it unfinished), ``callback`` is called after every epoch (it raises
+    :class:`TrialPruned` to stop the trial), and a diverged run still returns its curve.
+
+    Returns:
+        The run's per-epoch ``val_meta``, ``{epoch: value}`` (its CSV log).
+    """
+    from torchrl_bv.experiment.errors import RunDivergedError
+    from torchrl_bv.experiment.hydra_glue import UserAbort, guard, hydra_quote, run_hydra
+    from torchrl_bv.experiment.rundir import RunDirectory
+    from torchrl_bv.experiment.train import LOGGER_NAME, train_task
+    from torchrl_bv.report import read_scalar_csv
+    from torchrl_bv.trainers import scalars_dir
+
+    def task(cfg: Any) -> Any:
+        return guard(lambda c: train_task(c, callbacks=[callback]), cfg)
+
+    hydra_args = [
+        *overrides,
+        f"hydra.run.dir={hydra_quote(str(run_dir))}",
+        "resume=true",
+        "train.progress=false",
+    ]
+    try:
+        run_hydra("train", "train", task, hydra_args)
+    except UserAbort as abort:
+        if not isinstance(abort.error, RunDivergedError):
+            raise
+    csv_file = scalars_dir(RunDirectory(run_dir).logs_dir, LOGGER_NAME) / f"{VAL_META}.csv"
+    return read_scalar_csv(csv_file)
 
 
 def _import_optuna() -> Any:
@@ -144,7 +209,10 @@ def _write_summary(
     summary = {
         "param": settings.param,
         "interval": [settings.low, settings.high],
-        "sampler": f"TPESampler(seed={settings.sampler_seed})",
+        "sampler": (
+            f"TPESampler(seed=trial_sampler_seed({settings.sampler_seed}, trial number)), "
+            f"n_startup_trials={TPE_STARTUP_TRIALS}"
+        ),
         "pruner": (
             f"MedianPruner(n_startup_trials={settings.startup_trials}, "
             f"n_warmup_steps={settings.warmup_epochs})"
@@ -202,7 +270,7 @@ def tune(
         storage=f"sqlite:///{(directory / STORAGE_FILE).resolve()}",
         load_if_exists=True,
         direction="minimize",
-        sampler=optuna.samplers.TPESampler(seed=settings.sampler_seed),
+        sampler=_sampler(optuna, settings.sampler_seed, 0),
         pruner=optuna.pruners.MedianPruner(
             n_startup_trials=settings.startup_trials, n_warmup_steps=settings.warmup_epochs
         ),
@@ -227,7 +295,14 @@ def tune(
         for t in study.get_trials(deepcopy=False, states=(states.RUNNING,))
     ]
     while finished() < settings.trials:
-        trial = pending.pop(0) if pending else study.ask()
+        if pending:
+            trial = pending.pop(0)  # its value was drawn before: suggest_float returns it
+        else:
+            # A sampler seeded for this trial number: the draw depends on the seed, the
+            # number and the earlier trials only, not on how many processes ran them.
+            number = len(study.get_trials(deepcopy=False))  # the number ask() gives
+            study.sampler = _sampler(optuna, settings.sampler_seed, number)
+            trial = study.ask()
         value = trial.suggest_float(settings.param, settings.low, settings.high)
         run_dir = directory / f"trial_{trial.number:03d}"
 
