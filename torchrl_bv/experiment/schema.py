@@ -21,6 +21,7 @@ Examples:
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -37,6 +38,8 @@ __all__ = [
     "CollectRunConfig",
     "register_schemas",
 ]
+
+RAY_SCHEMA_MATCHING = r"\s*'hydra/launcher/ray' is validated against ConfigStore schema"
 
 # ``Optional``/``Any`` from typing (not ``X | None``): OmegaConf reads these annotations at
 # runtime and does not understand PEP 604 unions on Python 3.10.
@@ -150,6 +153,10 @@ def register_schemas() -> None:
         >>> "_bv_train_schema.yaml" in ConfigStore.instance().list("")
         True
     """
+    # recipes/hydra/launcher/ray.yaml has the name of the Ray launcher's structured config
+    # on purpose (`hydra/launcher=ray` is the documented form): Hydra validates the YAML
+    # against that schema, as wanted, and warns that matching by name is deprecated.
+    warnings.filterwarnings("ignore", message=RAY_SCHEMA_MATCHING, category=UserWarning)
     cs = ConfigStore.instance()
     cs.store(name="_bv_train_schema", node=TrainRunConfig)
     cs.store(name="_bv_collect_schema", node=CollectRunConfig)
