@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_bv._checks import is_real
 from torchrl_bv.experiment.build import build, check_horizon, check_splits, validate_config
 from torchrl_bv.experiment.divergence import check_divergence, report_divergence
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
@@ -297,7 +298,7 @@ def _unknown_options(cls: type, options: dict[str, Any]) -> list[str]:
 
 
 def _is_finite_number(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    return is_real(x) and math.isfinite(x)
 
 
 def _optimizer_node(name: str, node: DictConfig, stacked: bool) -> OptimizerOptions:
