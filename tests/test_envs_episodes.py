@@ -88,3 +88,57 @@ def test_timeout_is_false_for_a_terminated_episode_and_true_at_the_step_limit():
     assert cut.shape[0] == 50 and timed_out(cut) and env.score(cut)["timeout"]
     outcomes = ("landed", "crashed", "out_of_bounds", "timeout")
     assert [env.score(cut)[k] for k in outcomes] == [False, False, False, True]
+
+
+def _hand_made_lunar_lander_episode(final, legs_from=None, *, last_reward=-100.0, steps=5):
+    """An episode in run_episode's layout with the states set by hand (issue #18)."""
+    from tensordict import TensorDict
+
+    nxt = torch.zeros(steps, 8)
+    nxt[:, 1] = torch.linspace(1.0, 0.2, steps)  # descending
+    nxt[-1] = torch.tensor(final)
+    if legs_from is not None:
+        nxt[legs_from:, 6] = 1.0  # the left leg down from this step (0-based) on
+    reward = torch.full((steps, 1), -1.0)
+    reward[-1] = last_reward
+    terminated = torch.zeros(steps, 1, dtype=torch.bool)
+    terminated[-1] = last_reward != 0.0
+    return TensorDict(
+        observation=torch.zeros(steps, 8),
+        action=torch.zeros(steps, 2),
+        next=TensorDict(
+            observation=nxt, reward=reward, terminated=terminated, done=terminated.clone(),
+            batch_size=[steps],
+        ),
+        batch_size=[steps],
+    )  # fmt: skip
+
+
+def test_lunar_lander_graded_metrics_by_hand():
+    """Final distance to the pad, final speed and steps to leg contact on set states."""
+    env = ENVIRONMENTS["lunar_lander"]
+    # crash at x = 0.3, y = -0.4 with (vx, vy) = (0.06, -0.08); leg down after step 3 of 5
+    crash = _hand_made_lunar_lander_episode(
+        [0.3, -0.4, 0.06, -0.08, 0.5, 0.0, 0.0, 1.0], legs_from=2
+    )
+    record = env.score(crash)
+    assert record["final_distance"] == pytest.approx(0.5)  # sqrt(0.3^2 + 0.4^2)
+    assert record["final_speed"] == pytest.approx(0.1)  # sqrt(0.06^2 + 0.08^2)
+    assert record["air_steps"] == 3 and record["touched_down"]
+    assert record["crashed"] and not record["success"] and record["return"] == -104.0
+    # a flight that never touched down and timed out: in the air for all its 7 steps
+    hover = _hand_made_lunar_lander_episode(
+        [-0.6, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], last_reward=0.0, steps=7
+    )
+    record = env.score(hover)
+    assert record["air_steps"] == 7 and not record["touched_down"] and record["timeout"]
+    assert record["final_distance"] == pytest.approx(1.0) and record["final_speed"] == 0.0
+    # at rest on the pad: distance and speed 0, the leg touched on the first step
+    rest = _hand_made_lunar_lander_episode([0.0] * 6 + [1.0, 1.0], legs_from=0, last_reward=100.0)
+    record = env.score(rest)
+    assert record["success"] and record["air_steps"] == 1
+    assert record["final_distance"] == 0.0 and record["final_speed"] == 0.0
+    # every graded metric is declared in the registry (so evaluate and the report use it)
+    declared = {m.key: m for m in env.metrics}
+    for key in ("final_distance", "final_speed", "air_steps"):
+        assert not declared[key].rate and declared[key].figure

@@ -4,6 +4,7 @@ import json
 import math
 import statistics
 
+import pytest
 from matplotlib import image as mpimg
 
 from torchrl_bv.report import make_report
@@ -107,7 +108,10 @@ def test_figure_shows_a_zero_rate_as_a_value_and_has_a_timeout_panel(tmp_path):
     groups = group_evaluations(find_evaluations(root))
     fig = closed_loop_plot(groups, "lunar_lander")
     panels = {ax.get_title(): ax for ax in fig.axes}
-    assert list(panels) == ["success", "crash", "out of bounds", "timeout", "return"]
+    # final distance is in these files; final speed and steps to contact are not (no panel)
+    assert list(panels) == [
+        "success", "crash", "out of bounds", "timeout", "return", "distance to pad"
+    ]  # fmt: skip
     for title in ("success", "crash", "out of bounds"):  # no episode: 0 for both groups
         ax = panels[title]
         assert [t.get_text() for t in ax.texts] == ["0.00", "0.00"], title
@@ -142,3 +146,49 @@ def test_predator_prey_table_has_the_registry_columns(tmp_path):
     # capture 1 of 2; first capture step 7 (one value, no CI); timeout in every episode
     assert row.startswith("| heuristic | - | 2 episodes | 0.5 ± 6.35 | 7 | 1 ± 12.7 | 1 ± 0 |")
     assert (out / "closed_loop_predator_prey.png").is_file()
+
+
+def test_graded_lunar_lander_metrics_in_table_and_figure_and_older_files_still_read(tmp_path):
+    """Issue #18: final distance, final speed and steps to leg contact beside success.
+
+    The model's evaluation.json has the graded fields; an older one (before them) has only
+    final_distance: its new cells read "-" and the report still builds.
+    """
+    from torchrl_bv.report.evaluation import closed_loop_plot, find_evaluations, group_evaluations
+
+    root = tmp_path / "sweep"
+    for seed, (speeds, airs) in enumerate((((0.1, 0.3), (50, 70)), ((0.2, 0.4), (60, 80)))):
+        episodes = [
+            _episode(i, False, -100.0) | {"final_speed": v, "air_steps": a}
+            for i, (v, a) in enumerate(zip(speeds, airs))
+        ]
+        _write(root / f"seed={seed}", episodes, method="Mean", run_seed=seed)
+    _write(root / "old", [_episode(0, False, -50.0)], method="Worst", run_seed=0)
+    out = tmp_path / "report"
+    out.mkdir()
+    from torchrl_bv.report.evaluation import closed_loop_section
+
+    section = "\n".join(closed_loop_section(root, out))
+    header, _, *rows = [line for line in section.splitlines() if line.startswith("|")]
+    titles = header.strip("| ").split(" | ")
+    at = {t: titles.index(t) for t in ("distance to pad", "final speed", "steps to leg contact")}
+    mean_row = next(r for r in rows if "Mean" in r).strip("| ").split(" | ")
+    old_row = next(r for r in rows if "Worst" in r).strip("| ").split(" | ")
+    # per-seed means 0.2 and 0.3 (speed), 60 and 70 (steps): CI t(1) * sd / sqrt(2)
+    half = t_quantile_975(1) * statistics.stdev([0.2, 0.3]) / math.sqrt(2)
+    assert mean_row[at["final speed"]] == f"0.25 ± {half:.3g}"
+    half = t_quantile_975(1) * statistics.stdev([60.0, 70.0]) / math.sqrt(2)
+    assert mean_row[at["steps to leg contact"]] == f"65 ± {half:.3g}"
+    assert mean_row[at["distance to pad"]] == "0.1 ± 0"
+    assert old_row[at["final speed"]] == "-" and old_row[at["steps to leg contact"]] == "-"
+    assert old_row[at["distance to pad"]] == "0.1"
+    stats = json.loads((out / "closed_loop.json").read_text())
+    mean = next(s for s in stats if s["method"] == "Mean")["stats"]
+    assert mean["final_speed_mean"]["mean"] == pytest.approx(0.25)
+    assert mean["air_steps_mean"]["n"] == 2
+    fig = closed_loop_plot(group_evaluations(find_evaluations(root)), "lunar_lander")
+    panels = {ax.get_title(): ax for ax in fig.axes}
+    assert list(panels)[-3:] == ["distance to pad", "final speed", "steps to leg contact"]
+    assert panels["final speed"].get_xlabel() == "state units"
+    assert [t.get_text() for t in panels["final speed"].texts] == ["0.25", "n/a"]
+    assert (out / "closed_loop_lunar_lander.png").is_file()

@@ -74,6 +74,9 @@ class Metric:
             (``f"{key}_rate"``); ``False`` for a number, summarised by its mean
             (``f"{key}_mean"``, episodes where it is ``None`` left out).
         figure: whether the report's closed-loop figure has a panel for it.
+        unit: the axis label of its panel (``""``: the report's default, "fraction of
+            episodes" for a rate, "steps" for a key with "step" in it, "summed reward"
+            otherwise).
 
     Examples:
         >>> Metric("timeout", "timeout", rate=True).summary_key
@@ -86,6 +89,7 @@ class Metric:
     title: str
     rate: bool = False
     figure: bool = False
+    unit: str = ""
 
     @property
     def summary_key(self) -> str:
@@ -226,7 +230,10 @@ ENVIRONMENTS: dict[str, Environment] = {
                 Metric("out_of_bounds", "out of bounds", rate=True, figure=True),
                 Metric("timeout", "timeout", rate=True, figure=True),
                 Metric("return", "return", figure=True),
-                Metric("final_distance", "final distance"),
+                # graded outcome (issue #18: no model lands, success carries no information)
+                Metric("final_distance", "distance to pad", figure=True, unit="state units"),
+                Metric("final_speed", "final speed", figure=True, unit="state units"),
+                Metric("air_steps", "steps to leg contact", figure=True, unit="steps"),
                 Metric("steps", "steps"),
             ),
             yardsticks={

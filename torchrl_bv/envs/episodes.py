@@ -38,6 +38,9 @@ from torchrl_bv.envs.pursuit import CAPTURE_RADIUS, prey_distances
 
 __all__ = [
     "HeuristicPilot",
+    "air_steps",
+    "final_pad_distance",
+    "final_speed",
     "heuristic_pilot",
     "lunar_lander_metrics",
     "make_lunar_lander",
@@ -199,6 +202,67 @@ def timed_out(episode: TensorDictBase) -> bool:
     return not bool(episode.get(KEYS.next_terminated)[-1])
 
 
+def final_pad_distance(episode: TensorDictBase) -> float:
+    """Distance of the lander's final position to the pad's centre, in the state's units.
+
+    The Euclidean norm of the final observation's ``(x, y)``. gymnasium's LunarLander
+    state puts the pad's centre at ``(0, 0)`` (``y = 0``: the height at which the legs
+    touch the pad) and measures ``x`` in half-widths of the viewport (10 world units, the
+    arena's edge at ``|x| = 1``) and ``y`` in half-heights (6.67 world units), so the two
+    axes have different world scales.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> final = torch.tensor([[0.3, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+        >>> episode = TensorDict(next=TensorDict(observation=final, batch_size=[1]),
+        ...                      batch_size=[1])
+        >>> round(final_pad_distance(episode), 6)
+        0.5
+    """
+    final = episode.get(KEYS.next_observation)[-1]
+    return float(final[:2].norm())
+
+
+def final_speed(episode: TensorDictBase) -> float:
+    """Speed of the lander at the end of the episode: ``|(vx, vy)|`` of the final state.
+
+    In the state's units (gymnasium scales the world velocity by 10 / 50 in ``x`` and
+    6.67 / 50 in ``y``, i.e. half-viewport units per step); 0 at rest.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> final = torch.tensor([[0.0, 0.0, -0.6, 0.8, 0.0, 0.0, 1.0, 1.0]])
+        >>> episode = TensorDict(next=TensorDict(observation=final, batch_size=[1]),
+        ...                      batch_size=[1])
+        >>> round(final_speed(episode), 6)
+        1.0
+    """
+    final = episode.get(KEYS.next_observation)[-1]
+    return float(final[2:4].norm())
+
+
+def air_steps(episode: TensorDictBase) -> int:
+    """Steps flown until the first leg contact (all the episode's steps if no leg touched).
+
+    The 1-based index of the first step after which a leg touches the ground (the leg
+    flags, slots 6 and 7 of the next observation), so a lander whose leg touches down at
+    the end of its 5th step flew 5 steps; an episode in which no leg ever touched (a
+    hovering, drifting or timed-out flight) counts all its steps.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> legs = torch.zeros(4, 8)
+        >>> legs[2:, 7] = 1.0  # the right leg touches after the 3rd step
+        >>> episode = TensorDict(next=TensorDict(observation=legs, batch_size=[4]),
+        ...                      batch_size=[4])
+        >>> air_steps(episode), air_steps(episode[:2])
+        (3, 2)
+    """
+    legs = episode.get(KEYS.next_observation)[:, 6:8]
+    contact = torch.nonzero((legs > 0.5).any(-1)).flatten()
+    return int(contact[0]) + 1 if contact.numel() else int(episode.shape[0])
+
+
 def lunar_lander_metrics(episode: TensorDictBase) -> dict[str, Any]:
     """Outcome of one LunarLander episode (the output of :func:`run_episode`).
 
@@ -207,8 +271,11 @@ def lunar_lander_metrics(episode: TensorDictBase) -> dict[str, Any]:
     height; ``success``: both, i.e. at rest on the pad;
     ``crashed``: it ended with -100 inside the arena (the body touched the ground);
     ``out_of_bounds``: it ended with ``|x| >= 1``; ``timeout``: it had not ended after the
-    episode's last step. Also the ``return``, ``steps`` and ``final_distance`` (to the pad's
-    centre, in the observation's units).
+    episode's last step. Also the ``return`` and ``steps``, and the graded outcome:
+    ``final_distance`` (:func:`final_pad_distance`, to the pad's centre in the state's
+    units), ``final_speed`` (:func:`final_speed`), ``air_steps`` (:func:`air_steps`, steps
+    until the first leg contact) and ``touched_down`` (a leg touched the ground at some
+    step).
 
     Examples:
         >>> env = make_lunar_lander()
@@ -226,6 +293,8 @@ def lunar_lander_metrics(episode: TensorDictBase) -> dict[str, Any]:
     landed = terminated and last == TERMINAL_REWARD
     failed = terminated and last == -TERMINAL_REWARD
     over_pad = abs(x) <= LUNAR_LANDER_PAD_HALF_WIDTH
+    flown = air_steps(episode)
+    touched = bool((episode.get(KEYS.next_observation)[:, 6:8] > 0.5).any())
     return {
         "return": float(reward.double().sum()),
         "steps": int(episode.shape[0]),
@@ -235,7 +304,10 @@ def lunar_lander_metrics(episode: TensorDictBase) -> dict[str, Any]:
         "crashed": failed and abs(x) < 1.0,
         "out_of_bounds": failed and abs(x) >= 1.0,
         "timeout": not terminated,
-        "final_distance": float(final[:2].norm()),
+        "final_distance": final_pad_distance(episode),
+        "final_speed": final_speed(episode),
+        "air_steps": flown,
+        "touched_down": touched,
     }
 
 

@@ -9,9 +9,12 @@ cell is the mean over its episodes with their 95% CI. Written into the report:
 
 - ``closed_loop_<env>.png``: one panel per metric that the environment registry
   (:mod:`torchrl_bv.environments`, ``Metric.figure``) draws (LunarLander: success, crash,
-  out-of-bounds and timeout rates, return; predator-prey: capture rate, first capture
-  step, return), one bar per group with the CI as whiskers and its value written beside
-  it (a rate of 0 is a marker at 0, not an empty panel);
+  out-of-bounds and timeout rates, return, and the graded outcome: final distance to the
+  pad, final speed, steps to the first leg contact; predator-prey: capture rate, first
+  capture step, return), at most :data:`PANELS_PER_ROW` per row, one bar per group with
+  the CI as whiskers and its value written beside it (a rate of 0 is a marker at 0, not
+  an empty panel; a metric that older ``evaluation.json`` files lack is ``n/a`` there,
+  and a panel whose metric no file has is left out);
 - a section of ``report.md`` with the same numbers, the planning cost per real step and the
   model's open-loop NLL along the executed trajectories;
 - ``closed_loop.json``: the numbers at full precision.
@@ -73,6 +76,12 @@ _FIGURE_METRICS: dict[str, tuple[str, ...]] = {
     name: tuple(m.summary_key for m in env.metrics if m.figure)
     for name, env in ENVIRONMENTS.items()
 }
+_UNITS: dict[str, dict[str, str]] = {
+    name: {m.summary_key: m.unit for m in env.metrics if m.unit}
+    for name, env in ENVIRONMENTS.items()
+}
+#: Panels per row of the closed-loop figure (more metrics wrap onto further rows).
+PANELS_PER_ROW = 4
 
 
 @dataclass
@@ -211,8 +220,14 @@ def closed_loop_plot(groups: Sequence[EvaluationGroup], env: str) -> Figure | No
     if not keys:
         return None
     titles = {key: title for title, key, _ in CLOSED_LOOP_METRICS[env]}
-    fig = Figure(figsize=(3.4 * len(keys) + 2.0, max(3.0, 0.36 * len(groups) + 1.8)))
-    axes = fig.subplots(1, len(keys), sharey=True, squeeze=False)[0]
+    cols = min(len(keys), PANELS_PER_ROW)
+    rows = math.ceil(len(keys) / cols)
+    height = max(3.0, 0.36 * len(groups) + 1.8)
+    fig = Figure(figsize=(3.4 * cols + 2.0, height * rows))
+    grid = fig.subplots(rows, cols, sharey=True, squeeze=False)
+    for ax in grid.flat[len(keys) :]:
+        fig.delaxes(ax)
+    axes = list(grid.flat[: len(keys)])
     ys = list(range(len(groups)))
     colors = ["0.6" if g.records[0].is_yardstick else f"C{i % 10}" for i, g in enumerate(groups)]
     for ax, key in zip(axes, keys):
@@ -233,7 +248,9 @@ def closed_loop_plot(groups: Sequence[EvaluationGroup], env: str) -> Figure | No
                 fontsize=8,
             )
         ax.axvline(0.0, color="black", linewidth=0.6)
-        unit = "fraction of episodes" if rate else ("steps" if "step" in key else "summed reward")
+        unit = _UNITS.get(env, {}).get(key) or (
+            "fraction of episodes" if rate else ("steps" if "step" in key else "summed reward")
+        )
         ax.set_title(titles[key])
         ax.set_xlabel(unit)
         if rate:
@@ -242,13 +259,13 @@ def closed_loop_plot(groups: Sequence[EvaluationGroup], env: str) -> Figure | No
         else:
             ax.margins(x=0.25)
         ax.grid(alpha=0.3, axis="x")
-    axes[0].set_yticks(ys)
-    axes[0].set_yticklabels(
-        [
-            f"{g.policy} (no model)" if g.records[0].is_yardstick else f"{g.policy}: {g.label}"
-            for g in groups
-        ]
-    )
+    labels = [
+        f"{g.policy} (no model)" if g.records[0].is_yardstick else f"{g.policy}: {g.label}"
+        for g in groups
+    ]
+    for row in grid:  # the y axis is shared: label the first panel of every row
+        row[0].set_yticks(ys)
+        row[0].set_yticklabels(labels)
     axes[0].invert_yaxis()
     fig.suptitle(
         f"{env}: closed-loop episodes (bars: mean; whiskers: 95% CI over training seeds, "
