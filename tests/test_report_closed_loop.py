@@ -192,3 +192,29 @@ def test_graded_lunar_lander_metrics_in_table_and_figure_and_older_files_still_r
     assert panels["final speed"].get_xlabel() == "state units"
     assert [t.get_text() for t in panels["final speed"].texts] == ["0.25", "n/a"]
     assert (out / "closed_loop_lunar_lander.png").is_file()
+
+
+def test_fixed_alpha_runs_are_grouped_per_alpha(tmp_path, fake_run_factory):
+    """A grid over fixed alpha: one closed-loop row per alpha (the label of load_run)."""
+    from torchrl_bv.report.evaluation import find_evaluations, group_evaluations
+
+    root = tmp_path / "grid"
+    for alpha in (0.0, 0.5):
+        for seed in SEEDS[:2]:
+            run = fake_run_factory(
+                root / f"a{alpha}_s{seed}",
+                label="SPMO",
+                meta=False,
+                horizon=10,
+                seed=seed,
+                test={"nll_mean": 0.0},
+                extra_cfg={"loss": {"alpha": alpha}},
+            )
+            episodes = [_episode(0, False, -10.0 * alpha - seed)]
+            _write(run, episodes, method="SPMO", run_seed=seed)
+    groups = group_evaluations(find_evaluations(root))
+    assert [(g.label, len(g.records)) for g in groups] == [
+        ("SPMO alpha=0 (H=10)", 2),
+        ("SPMO alpha=0.5 (H=10)", 2),
+    ]
+    assert [g.stats["return_mean"][0] for g in groups] == [-0.5, -5.5]

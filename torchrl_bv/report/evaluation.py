@@ -2,7 +2,8 @@
 
 Every ``evaluation.json`` below the report's directory is read: those beside a run's
 ``results.json`` (a planner on that run's model) and the yardsticks' (``yardsticks/<env>/
-<name>/``). Models are grouped by (environment, planner, method, meta-objective setting);
+<name>/``). Models are grouped by (environment, planner, method, meta-objective setting),
+a fixed-alpha run's method being labelled with its alpha (``SPMO alpha=0.3``);
 a cell is the mean over the group's runs (training seeds) of each run's episode mean, with
 the half-width of its 95% confidence interval. A yardstick has no training seed: its
 cell is the mean over its episodes with their 95% CI. Written into the report:
@@ -33,11 +34,12 @@ from pathlib import Path
 from typing import Any
 
 from matplotlib.figure import Figure
+from omegaconf import OmegaConf
 
 from torchrl_bv.environments import ENVIRONMENTS, Environment
 from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.files import atomic_write_text
-from torchrl_bv.names import EVALUATION_FILE
+from torchrl_bv.names import CONFIG_FILE, EVALUATION_FILE
 from torchrl_bv.report.figures import _save, _slug
 from torchrl_bv.report.stats import mean_ci95
 from torchrl_bv.report.summary import format_stat
@@ -126,6 +128,23 @@ def _number(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
+def _fixed_alpha_label(run_dir: Path, method: str) -> str:
+    """``"SPMO alpha=0.3"`` for a fixed-alpha run (its ``config.yaml``), else ``method``.
+
+    The label of the test-split report (:func:`torchrl_bv.report.runs.load_run`), so the
+    runs of a grid over fixed alpha are one group per alpha, not one for the whole grid.
+    """
+    try:
+        cfg = OmegaConf.to_container(OmegaConf.load(run_dir / CONFIG_FILE), resolve=False)
+        meta = bool(cfg["method"]["meta"])  # type: ignore[index]
+        alpha = (cfg.get("loss") or {}).get("alpha")  # type: ignore[union-attr]
+    except Exception:  # no config.yaml or not a run's: the label evaluate wrote
+        return method
+    if meta or alpha is None:
+        return method
+    return f"{method} alpha={float(alpha):g}"
+
+
 def _load(path: Path) -> EvaluationRecord:
     try:
         data = json.loads(path.read_text())
@@ -142,6 +161,8 @@ def _load(path: Path) -> EvaluationRecord:
         )
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
         raise RunDirectoryError(f"{path}: not a readable evaluation ({err}).") from None
+    if record.run_seed is not None:
+        record.method = _fixed_alpha_label(path.parent, record.method)
     results = path.parent / "results.json"
     if results.is_file():
         try:
