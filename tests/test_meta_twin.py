@@ -18,6 +18,7 @@ from torchrl_bv.meta._twins import learner_layout
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss, MeanNLLLoss, SPMOLoss
 from torchrl_bv.optim import TAdam
+from torchrl_bv.trainers import TrainingError
 
 
 def _single(n, seed=0):
@@ -334,8 +335,9 @@ def test_invalid_arguments():
     with pytest.raises(ValueError, match="vectorize"):
         TwinMetaOptimizer(IDMOLoss(model), meta, vectorize="loop")
 
-    class Custom(GaussianWorldModel):  # the batched copy could not reproduce a subclass
-        pass
+    class Custom(GaussianWorldModel):  # its columns are not log_prob's: batched cannot run it
+        def agent_log_prob(self, tensordict):
+            return super().agent_log_prob(tensordict) - 1.0
 
     custom = Custom(3, 1, hidden_sizes=(4,)).fit_normalizer(train)
     with pytest.raises(ValueError, match="vectorize='batched' needs a GaussianWorldModel"):
@@ -405,8 +407,10 @@ def test_fixed_alpha_trainer_raises_on_non_finite_loss():
     bad = train.clone()
     bad["next", "observation"][3, 0] = math.nan
     trainer = FixedAlphaTrainer(MeanNLLLoss(model))
-    with pytest.raises(MetaOptimizationError, match="epoch 0"):
+    with pytest.raises(TrainingError, match="epoch 0") as raised:
         trainer.train_epoch(bad)
+    assert not isinstance(raised.value, MetaOptimizationError)  # no meta-optimisation here
+    assert issubclass(MetaOptimizationError, TrainingError)  # `except TrainingError` takes both
 
 
 @pytest.mark.parametrize("vectorize", ["auto", "vmap"])

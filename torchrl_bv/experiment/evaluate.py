@@ -44,6 +44,7 @@ from tqdm.auto import tqdm
 
 from torchrl_bv.environments import YARDSTICKS, Environment, get_environment
 from torchrl_bv.experiment.build import SEED_MAX, build
+from torchrl_bv.experiment.device import resolve_device
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.experiment.rundir import CONFIG_FILE, RunDirectory
 from torchrl_bv.experiment.split_metrics import evaluate_test_split  # also the former path
@@ -177,28 +178,23 @@ def find_evaluable_runs(directory: Path, *, include_diverged: bool = False) -> l
     return runs
 
 
-def load_world_model(run: RunDirectory) -> tuple[DictConfig, nn.Module]:
+def load_world_model(
+    run: RunDirectory, device: torch.device | str = "cpu"
+) -> tuple[DictConfig, nn.Module]:
     """The run's resolved configuration and its trained world model (eval mode, no grads).
 
     The model is built from ``config.yaml`` (``model`` node) and loaded from the trainer
-    state of ``checkpoints/last.pt`` (``torch.load(weights_only=True)``), normalisers
-    included.
+    state of ``checkpoints/last.pt`` (``torch.load(weights_only=True)``, onto the CPU, so a
+    checkpoint written on a GPU loads anywhere), normalisers included, then moved to
+    ``device``.
     """
-    from torchrl_bv.trainers import CHECKPOINT_NAME, CheckpointError, load_checkpoint
+    from torchrl_bv.trainers import CHECKPOINT_NAME
+    from torchrl_bv.trainers import load_world_model as load_trained
 
     cfg = run.read_config()
-    model = build("model", cfg.model)
-    path = run.checkpoint_dir / CHECKPOINT_NAME
-    state = load_checkpoint(path, required=("trainer",))
-    try:
-        model.load_state_dict(state["trainer"]["world_model"])
-    except (KeyError, TypeError, RuntimeError) as err:
-        reason = " ".join(str(err).split())[:200]
-        raise CheckpointError(
-            f"{path}: its world model does not fit the run's config.yaml ({reason})"
-        ) from None
+    model = load_trained(run.checkpoint_dir / CHECKPOINT_NAME, build("model", cfg.model))
     model.eval().requires_grad_(False)
-    return cfg, model
+    return cfg, model.to(device)
 
 
 # ------------------------------------------------------------------ policies
@@ -251,7 +247,7 @@ def _check_reference_world(run: RunDirectory, run_cfg: DictConfig, env: Environm
 
 
 def _run_target(run: RunDirectory, cfg: DictConfig) -> _Target:
-    run_cfg, model = load_world_model(run)
+    run_cfg, model = load_world_model(run, resolve_device(cfg.device))
     env_name = str(run_cfg.env)
     environment = get_environment(env_name)
     _check_reference_world(run, run_cfg, environment)
@@ -314,6 +310,9 @@ def _settings(target: _Target, cfg: DictConfig) -> dict[str, Any]:
 def _open_loop_error(model: nn.Module, episode: TensorDictBase, horizons: list[int]) -> dict:
     """The model's raw NLL along the executed trajectory (``evaluate_test_split``'s metrics)."""
     steps = episode.shape[0]
+    device = next(model.parameters()).device
+    if device.type != "cpu":  # the real environment's trajectory is on the CPU
+        episode = episode.to(device)
     fits = [h for h in horizons if h <= steps]
     metrics: dict[str, float | None] = {f"open_loop_nll_h{h}": None for h in horizons}
     metrics.update(evaluate_test_split(model, episode, horizons=fits, num_sequences=steps))
@@ -446,6 +445,7 @@ def evaluate_task(cfg: DictConfig) -> list[Path]:
     ``threads`` sets torch's intra-op threads for the evaluation only.
     """
     check_evaluate_config(cfg)
+    resolve_device(cfg.device)  # an unavailable device is refused before any run is read
     threads = torch.get_num_threads()
     try:
         if cfg.threads > 0:

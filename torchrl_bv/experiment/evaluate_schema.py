@@ -34,6 +34,8 @@ class PlannerConfig:
     iterations: int = 3
     elites: int = 10
     temperature: float = 1.0
+    particles: int = 1
+    risk_q: float = 1.0
 
 
 @dataclass
@@ -52,6 +54,7 @@ class EvaluateRunConfig:
     overwrite: bool = False
     progress: bool = True
     threads: int = 1
+    device: str = "cpu"
 
 
 def register_evaluate_schema() -> None:

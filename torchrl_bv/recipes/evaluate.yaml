@@ -19,6 +19,7 @@ include_diverged: false   # also evaluate runs whose results.json records a dive
 overwrite: false          # replace an evaluation.json written with other settings
 progress: true            # a tqdm bar over the episodes
 threads: 1                # torch intra-op threads; 0 keeps torch's default
+device: cpu               # where the world models plan: cpu | cuda | cuda:N | mps | auto (the real environment stays on the CPU)
 
 hydra:
   help:                   # `torchrl-bv evaluate --help`
@@ -28,6 +29,7 @@ hydra:
       Example: torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 yardsticks=[heuristic,random]
     footer: |-            # last lines of the help
       Keys of interest: planner=cem|mppi, planner.horizon, planner.population, planner.iterations, planner.elites,
+      planner.particles, planner.risk_q,
       episodes, seed, max_steps, sample, yardsticks, include_diverged, overwrite. Run it again to continue.
   job:
     name: evaluate        # Hydra job name

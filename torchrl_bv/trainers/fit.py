@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import io
 import math
 import os
@@ -16,8 +17,9 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
 from torchrl_bv.files import BackgroundWriter, atomic_write_text
-from torchrl_bv.meta import LOG_KEYS
+from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.trainers.checkpoint import (
+    CHECKPOINT_NAME,
     get_rng_state,
     load_checkpoint,
     run_fingerprint,
@@ -25,10 +27,10 @@ from torchrl_bv.trainers.checkpoint import (
     set_rng_state,
 )
 from torchrl_bv.trainers.errors import CheckpointError
+from torchrl_bv.trainers.protocol import EpochTrainer, check_trainer
 
-__all__ = ["CHECKPOINT_NAME", "fit", "scalars_dir"]
+__all__ = ["CHECKPOINT_NAME", "missing_logger_package", "fit", "scalars_dir"]
 
-CHECKPOINT_NAME = "last.pt"
 _ENTRIES = ("fingerprint", "epoch", "trainer", "rng", "history")
 _LOGGER_TYPES = ("csv", "tensorboard", "wandb")
 
@@ -51,7 +53,29 @@ def _make_logger(logger: Logger | str | None, log_dir: str | os.PathLike, exp_na
         )
     if logger == "csv":
         return CSVLogger(exp_name=exp_name, log_dir=str(log_dir))
+    missing = missing_logger_package(logger)
+    if missing is not None:
+        raise ImportError(
+            f"logger={logger!r} needs the {missing} package, which is not installed "
+            f"(pip install {missing})"
+        )
     return get_logger(logger, logger_name=str(log_dir), experiment_name=exp_name)
+
+
+def missing_logger_package(logger: str) -> str | None:
+    """The package a logger type needs when it is not installed, else ``None``.
+
+    ``"tensorboard"`` needs ``tensorboard``, ``"wandb"`` needs ``wandb``; ``"csv"`` needs
+    nothing beyond torchrl.
+
+    Examples:
+        >>> missing_logger_package("csv") is None
+        True
+    """
+    package = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(logger)
+    if package is not None and importlib.util.find_spec(package) is None:
+        return package
+    return None
 
 
 def _step(row: list[str]) -> float:
@@ -84,7 +108,7 @@ def _check_positive(name: str, value: int) -> None:
 
 
 def fit(
-    trainer: Any,
+    trainer: EpochTrainer,
     train_data: TensorDictBase,
     val_data: TensorDictBase | None,
     *,
@@ -98,6 +122,7 @@ def fit(
     config: Mapping[str, Any] | None = None,
     progress: bool = True,
     callbacks: Sequence[Callable[[int, dict[str, float]], None]] = (),
+    extra_loggers: Sequence[Logger | str] = (),
 ) -> list[dict[str, float]]:
     """Trains for ``epochs`` epochs with logging, a progress bar and resumable checkpoints.
 
@@ -116,7 +141,7 @@ def fit(
     dropped, and without a checkpoint (killed before the first one) the CSV files are
     emptied and training starts afresh. A checkpoint of another recipe or model is refused with a
     :class:`~torchrl_bv.trainers.CheckpointError` naming what differs. If training fails
-    (e.g. :class:`~torchrl_bv.meta.MetaOptimizationError`), the last good checkpoint stays.
+    (e.g. :class:`~torchrl_bv.trainers.TrainingError`), the last good checkpoint stays.
 
     Durability: a checkpoint is serialised when its epoch ends (a snapshot) and written,
     ``fsync``-ed and renamed into place by a background thread
@@ -130,9 +155,9 @@ def fit(
     ends, one epoch later than the write itself, the previous checkpoint left intact.
 
     Args:
-        trainer: a :class:`~torchrl_bv.meta.TwinMetaOptimizer` or
-            :class:`~torchrl_bv.meta.FixedAlphaTrainer` (anything with ``train_epoch``,
-            ``state_dict``, ``load_state_dict``, ``world_model`` and ``loss_module``).
+        trainer: an :class:`~torchrl_bv.trainers.EpochTrainer`, e.g. a
+            :class:`~torchrl_bv.meta.TwinMetaOptimizer` or a
+            :class:`~torchrl_bv.trainers.FixedAlphaTrainer`.
         train_data: training transitions ``[N]``.
         val_data: validation transitions (required by the twins).
 
@@ -151,6 +176,11 @@ def fit(
         progress: show the tqdm bar.
         callbacks: ``f(epoch, stats)`` called after each epoch, before its checkpoint
             (so the RNG state a checkpoint stores includes what the callbacks drew).
+        extra_loggers: more loggers (instances, or ``"csv"``, ``"tensorboard"``,
+            ``"wandb"`` made like ``logger``) that receive every scalar too, e.g.
+            TensorBoard beside the CSV logs. Only ``logger`` is part of the checkpoint
+            and trimmed on resume: after a resume, an extra logger may hold the repeated
+            epochs twice (a new W&B run per launch).
 
     Returns:
         The statistics of every epoch of the run, resumed ones included.
@@ -178,11 +208,14 @@ def fit(
         >>> sorted(p.name for p in scalars_dir(f"{run}/logs").glob("alpha*.csv"))
         ['alpha_concentration.csv', 'alpha_mean.csv', 'alpha_sample.csv']
     """
+    check_trainer(trainer)
     _check_positive("epochs", epochs)
     _check_positive("checkpoint_every", checkpoint_every)
     if not isinstance(resume, bool):
         raise ValueError(f"resume must be a bool, got {resume!r}")
     logger = _make_logger(logger, log_dir, exp_name)
+    extra = [_make_logger(extra_logger, log_dir, exp_name) for extra_logger in extra_loggers]
+    loggers = [lg for lg in (logger, *extra) if lg is not None]
     fingerprint = run_fingerprint(trainer, config)
     ckpt_path = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT_NAME
     history: list[dict[str, float]] = []
@@ -226,10 +259,8 @@ def fit(
             writer=writer,
         )
 
-    # The progress bar shows the meta-policy's values, or else the loss's own coefficients.
-    policy, loss = getattr(trainer, "policy", None), getattr(trainer, "loss_module", None)
-    coefficients = list(getattr(loss, "coefficients", None) or ["alpha"])
-    names = list(policy.names) if policy is not None else coefficients
+    # The progress bar shows the hyperparameters (the meta-policy's, or the loss's own).
+    names = list(trainer.hyperparameter_names)
     bar = tqdm(
         range(start, epochs), initial=start, total=epochs, disable=not progress, desc="epoch"
     )
@@ -239,10 +270,12 @@ def fit(
         for epoch in bar:
             stats = trainer.train_epoch(train_data, val_data)
             history.append(stats)
-            if logger is not None:
+            for each in loggers:
                 for key, value in stats.items():
                     if key != LOG_KEYS.epoch:
-                        logger.log_scalar(key, value, step=epoch)
+                        each.log_scalar(key, value, step=epoch)
+                if each is not logger:
+                    each.flush()  # TensorBoard's writer would otherwise flush every 2 minutes
             postfix = {f"{n}_bar": stats.get(LOG_KEYS.mean(n), math.nan) for n in names}
             postfix[LOG_KEYS.val_meta] = stats.get(LOG_KEYS.val_meta, math.nan)
             bar.set_postfix({k: f"{v:.4g}" for k, v in postfix.items()}, refresh=False)
