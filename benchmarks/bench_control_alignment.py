@@ -8,8 +8,9 @@ model:
 * its **offline objectives**: every ``meta_objective_<name>`` entry of ``results.json``'s
   ``test`` (the run's ``val_objectives`` scored on the test split; the study presets
   ``recipes/study/*_control.yaml`` track eq. 17 at w = 0, 0.5, 1 and eq. 18 at H = 1, 10,
-  each utopia-shifted and raw), described from the run's ``config.yaml``. **Lower is
-  better** for every one of them;
+  each utopia-shifted and raw, and the open-loop error, the raw-space MSE of the mean
+  rollout, at H = 1, 10), described from the run's ``config.yaml``. **Lower is better**
+  for every one of them;
 * its **closed-loop scores**: the episode means of ``evaluation.json``'s ``summary``
   (:data:`SCORES`: LunarLander return and the graded outcome, final distance to the pad,
   final speed, steps to the first leg contact; predator-prey capture rate and captures

@@ -176,6 +176,8 @@ EXPECTED = {  # name -> (class, w or horizon, shift)
     "h10": ("OpenLoopNLL", 10, "utopia"),
     "h1_raw": ("OpenLoopNLL", 1, "none"),
     "h10_raw": ("OpenLoopNLL", 10, "none"),
+    "err1": ("OpenLoopError", 1, None),
+    "err10": ("OpenLoopError", 10, None),
 }
 
 
@@ -218,8 +220,8 @@ def test_control_presets_track_every_offline_objective(compose_train, env):
         cls, value, shift = EXPECTED[name]
         assert type(objective).__name__ == cls, name
         assert (objective.w if cls == "WeightedMeanWorst" else objective.horizon) == value, name
-        assert objective.shift == shift, name
-        if cls == "OpenLoopNLL":
+        assert getattr(objective, "shift", None) == shift, name  # OpenLoopError has none
+        if cls != "WeightedMeanWorst":
             assert objective.num_sequences == 256  # the estimate of meta_objective=open_loop
 
 

@@ -3,9 +3,10 @@
 # comparison (Mean, Worst, IDMO+MO, SPMO+MO), 3 seeds (12 runs); the fixed-alpha grid is the
 # same preset with recipe=lunar_lander/spmo and a loss.alpha sweep on the command line
 # (benchmarks/study_control.sh runs both, then torchrl-bv evaluate). Every run tracks every
-# offline objective on the validation split (val_<name>) and writes it on the test split
-# (results.json: meta_objective_<name>); benchmarks/bench_control_alignment.py ranks them
-# against the closed-loop scores of evaluation.json. The meta-objective of IDMO+MO and
+# offline objective (eq. 17 at w = 0, 0.5, 1 and eq. 18 at H = 1, 10, utopia-shifted and
+# raw, and the open-loop error at H = 1, 10) on the validation split (val_<name>) and on
+# the test split (results.json: meta_objective_<name>); benchmarks/bench_control_alignment.py
+# ranks them against the closed-loop scores of evaluation.json. The meta-objective of IDMO+MO and
 # SPMO+MO is the open-loop NLL at H = 10 (as the closed-loop study of docs/results.md §6).
 defaults:
   - override /meta_objective: open_loop
@@ -51,6 +52,14 @@ val_objectives:           # scored on the validation split every epoch, logged a
     horizon: 10           # steps ahead
     num_sequences: 256    # windows sampled, as meta_objective=open_loop (the same estimate)
     shift: none           # no utopia shift
+  err1:                   # open-loop error at H = 1: the raw-space MSE of the one-step mean
+    _target_: torchrl_bv.meta.OpenLoopError
+    horizon: 1            # mean steps rolled out before the scored state
+    num_sequences: 256    # windows sampled, as the open-loop NLL
+  err10:                  # open-loop error at H = 10: the MSE of the 10-step mean rollout
+    _target_: torchrl_bv.meta.OpenLoopError
+    horizon: 10           # mean steps rolled out before the scored state
+    num_sequences: 256    # windows sampled, as the open-loop NLL
 hydra:
   sweeper:
     params:
