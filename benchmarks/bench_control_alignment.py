@@ -273,6 +273,15 @@ def markdown(
 ) -> list[str]:
     """The Markdown table of one environment and subset of models."""
     scores = SCORES.get(env, ())
+    if not table:
+        return [
+            f"### {env}: {subset}",
+            "",
+            "No offline objective: these runs' results.json hold no meta_objective_<name> "
+            "(train them with a study preset that tracks val_objectives, e.g. study="
+            f"{env}_control).",
+            "",
+        ]
     n = max((s["n"] for row in table.values() for s in row.values()), default=0)
     lines = [
         f"### {env}: {subset} ({n} models)",

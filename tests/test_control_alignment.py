@@ -144,7 +144,7 @@ def test_alignment_of_fake_runs_by_hand(bench, study):
     assert "| w0_raw | eq. 17 w=0 raw |" in text
 
 
-def test_alignment_command_line_writes_json(study, tmp_path):
+def test_alignment_command_line_writes_json(study, tmp_path, fake_run_factory):
     out = subprocess.run(
         [sys.executable, str(SCRIPT), str(study), "--resamples", "100",
          "--json", str(tmp_path / "a.json")],
@@ -158,6 +158,12 @@ def test_alignment_command_line_writes_json(study, tmp_path):
     assert cell["rho"] == pytest.approx(0.8) and cell["valid"] <= 100
     speed = data["environments"]["lunar_lander"]["subsets"]["all"]["h10"]["final_speed_mean"]
     assert speed["rho"] is None  # NaN is written as null
+    legacy = tmp_path / "legacy"  # a run without tracked objectives (older presets)
+    _model(fake_run_factory, legacy / "m", "lunar_lander", {}, {"return_mean": 1.0})
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), str(legacy)], capture_output=True, text=True, check=True
+    ).stdout
+    assert "No offline objective" in out
     empty = subprocess.run(
         [sys.executable, str(SCRIPT), str(tmp_path / "nothing")], capture_output=True, text=True
     )
