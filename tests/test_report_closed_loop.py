@@ -72,12 +72,14 @@ def test_report_tables_closed_loop_success_over_seeds(tmp_path, fake_run_factory
     section = md.split("## Closed loop", 1)[1]
     rows = {line.split(" | ")[1]: line for line in section.splitlines() if line.startswith("| ")}
     # SPMO+MO success per seed 1, 0.5, 1: mean 0.8333, CI t(2) * sd / sqrt(3)
+    # (0.717), clipped to the rate's range [0, 1]: [0.116, 1]
     half = t_quantile_975(2) * statistics.stdev([1.0, 0.5, 1.0]) / math.sqrt(3)
-    assert f"0.8333 ± {half:.3g}" in rows["SPMO+MO (H=10)"]
+    assert f"0.8333 [{2.5 / 3 - half:.3g}, 1]" in rows["SPMO+MO (H=10)"]
     assert "3 seeds x 2 episodes" in rows["SPMO+MO (H=10)"]
     # the heuristic: 3 of 4 episodes, CI over the episodes; no planning cost
+    # (0.796 > 0.75: clipped at both ends)
     half = t_quantile_975(3) * statistics.stdev([1.0, 0.0, 1.0, 1.0]) / 2
-    assert f"0.75 ± {half:.3g}" in rows["-"] and "4 episodes" in rows["-"]
+    assert half > 0.75 and "0.75 [0, 1]" in rows["-"] and "4 episodes" in rows["-"]
     assert "| 20 ± 0 | 30 ± 0 |" in rows["Mean (H=10)"]  # 2 s planning over 100 steps: 20 ms
     figure = out / "closed_loop_lunar_lander.png"
     assert figure.is_file() and mpimg.imread(figure).shape[0] > 100
@@ -143,8 +145,10 @@ def test_predator_prey_table_has_the_registry_columns(tmp_path):
     assert header.startswith(
         "| policy | method | n | capture | first capture step | captures | timeout | return |"
     )
-    # capture 1 of 2; first capture step 7 (one value, no CI); timeout in every episode
-    assert row.startswith("| heuristic | - | 2 episodes | 0.5 ± 6.35 | 7 | 1 ± 12.7 | 1 ± 0 |")
+    # capture 1 of 2: 0.5 ± 6.35 (t = 12.7 with n = 2) runs outside [0, 1], so the rate's
+    # interval is clipped to its range; first capture step 7 (one value, no CI); captures are
+    # a count (not clipped); timeout in every episode
+    assert row.startswith("| heuristic | - | 2 episodes | 0.5 [0, 1] | 7 | 1 ± 12.7 | 1 ± 0 |")
     assert (out / "closed_loop_predator_prey.png").is_file()
 
 

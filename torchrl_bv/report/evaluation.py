@@ -41,7 +41,7 @@ from torchrl_bv.experiment.errors import RunDirectoryError
 from torchrl_bv.files import atomic_write_text
 from torchrl_bv.names import CONFIG_FILE, EVALUATION_FILE
 from torchrl_bv.report.figures import _save, _slug
-from torchrl_bv.report.stats import mean_ci95
+from torchrl_bv.report.stats import ci_interval, mean_ci95
 from torchrl_bv.report.summary import format_stat
 
 __all__ = [
@@ -220,9 +220,19 @@ def _table(groups: Sequence[EvaluationGroup], env: str) -> list[str]:
         runs = len(group.records)
         n = f"{episodes} episodes" if yardstick else f"{runs} seeds x {episodes / runs:g} episodes"
         cells = [group.policy, "-" if yardstick else group.label, n]
-        cells += [format_stat(*group.stats[key]) for _, key, _ in metrics]
+        cells += [
+            format_stat(*group.stats[key], bounds=_RATE_BOUNDS if _is_rate(key) else None)
+            for _, key, _ in metrics
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+_RATE_BOUNDS = (0.0, 1.0)  # a rate's valid range: its 95% CI is clipped to it
+
+
+def _is_rate(summary_key: str) -> bool:
+    return summary_key.endswith("_rate")
 
 
 def _value_label(mean: float, rate: bool) -> str:
@@ -252,13 +262,22 @@ def closed_loop_plot(groups: Sequence[EvaluationGroup], env: str) -> Figure | No
     ys = list(range(len(groups)))
     colors = ["0.6" if g.records[0].is_yardstick else f"C{i % 10}" for i, g in enumerate(groups)]
     for ax, key in zip(axes, keys):
-        rate = key.endswith("_rate")
+        rate = _is_rate(key)
         means = [g.stats[key][0] for g in groups]
-        errs = [0.0 if math.isnan(g.stats[key][1]) else g.stats[key][1] for g in groups]
+        # whiskers of the interval clipped to a rate's range (ci_interval), asymmetric
+        spans = [
+            ci_interval(g.stats[key][0], g.stats[key][1], _RATE_BOUNDS if rate else None)
+            for g in groups
+        ]
+        errs = [
+            [max(m - lo, 0.0) for m, (lo, _) in zip(means, spans)],
+            [max(hi - m, 0.0) for m, (_, hi) in zip(means, spans)],
+        ]
+        errs = [[0.0 if math.isnan(e) else e for e in side] for side in errs]
         ax.barh(ys, means, xerr=errs, capsize=3, color=colors, height=0.7)
         ax.scatter(means, ys, marker="|", s=160, c=colors, zorder=3)
-        for y, mean, err in zip(ys, means, errs):
-            end = 0.0 if math.isnan(mean) else mean + (err if mean >= 0 else -err)
+        for y, mean, low, high in zip(ys, means, errs[0], errs[1]):
+            end = 0.0 if math.isnan(mean) else mean + (high if mean >= 0 else -low)
             ax.annotate(
                 _value_label(mean, rate),
                 (end, y),
