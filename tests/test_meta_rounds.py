@@ -2,6 +2,7 @@
 decisions, per-agent t-Adam learners, and the loss holding the alpha in use."""
 
 import copy
+import math
 
 import pytest
 import torch
@@ -56,8 +57,11 @@ def test_k_sampled_twins_equal_k_plus_one_sequential_trainings_and_average_the_g
     assert stats["winner_sample"] == float(best > 0)
     for p, q in zip(model.parameters(), reference[best].parameters()):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
-    # The policy's gradient is the mean of the K REINFORCE terms (base twin as baseline).
-    objective = sum((scores[k] - scores[0]) * policy0.log_prob(values[k]) for k in (1, 2)) / 2
+    # The policy's gradient is the mean of the K REINFORCE terms (base twin as baseline),
+    # each Delta L divided by the RMS of the first round's (this one's) two.
+    deltas = [scores[k] - scores[0] for k in (1, 2)]
+    scale = math.sqrt((deltas[0] ** 2 + deltas[1] ** 2) / 2)
+    objective = sum(d / scale * policy0.log_prob(values[k]) for d, k in zip(deltas, (1, 2))) / 2
     grads = torch.autograd.grad(objective, list(policy0.parameters()))
     for g, p in zip(grads, twins.policy.parameters()):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-7)

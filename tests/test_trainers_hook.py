@@ -66,7 +66,8 @@ def test_twin_hook_inside_a_real_torchrl_trainer_logs_alpha_and_losses(tmp_path)
     assert history[0]["alpha_mean"] == pytest.approx(0.5)
     # alpha in one place: the loss module holds the logged alpha-bar after every epoch
     assert [h["loss_alpha"] for h in history] == pytest.approx([h["alpha_mean"] for h in history])
-    assert len({h["alpha_mean"] for h in history}) == 3  # and it moved
+    # and it moved (t-Adam damps the first policy step to ~0: epochs 0 and 1 log 0.5)
+    assert len({h["alpha_mean"] for h in history[1:]}) == 2
     # The hook checkpoints the meta-trainer's whole state.
     assert hook.state_dict()["epoch"] == 3
     assert set(hook.state_dict()) >= {"twin_params", "optimizer", "policy", "meta_optimizer"}

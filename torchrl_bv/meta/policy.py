@@ -14,8 +14,29 @@ from torchrl_bv.optim import TAdam
 
 __all__ = ["PARAMETRIZATIONS", "BetaMetaPolicy"]
 
-# Samples are kept this far inside (0, 1) so that log_prob stays finite.
+# Samples are kept this far inside (0, 1) so that log_prob stays finite; a draw beyond is
+# returned at this point, and log_probs scores it as the atom {u <= eps} (or {u >= 1 - eps}).
 _UNIT_EPS = 1e-6
+# Terms of the series of the Beta mass below _UNIT_EPS (_log_mass_below): each is about
+# (a + b) * eps times the last, so 8 give float64 precision for a + b up to ~1e4.
+_TAIL_TERMS = 8
+
+
+def _log_mass_below(a: torch.Tensor, b: torch.Tensor, x: float) -> torch.Tensor:
+    r"""``log P(u <= x)`` for ``u ~ Beta(a, b)`` and a small ``x`` (differentiable in a, b).
+
+    The regularised incomplete Beta function by its power series (DLMF 8.17.8),
+    :math:`I_x(a, b) = \frac{x^a (1-x)^b}{a B(a, b)} \sum_{n \ge 0} c_n`, ``c_0 = 1``,
+    ``c_{n+1} = c_n (a + b + n) x / (a + 1 + n)``: all terms are positive, and for
+    ``x = 1e-6`` a few of them reach float precision.
+    """
+    term = torch.ones_like(a)
+    tail = torch.zeros_like(a)
+    for n in range(_TAIL_TERMS):
+        term = term * (a + b + n) * x / (a + 1 + n)
+        tail = tail + term
+    log_beta = torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+    return a * math.log(x) + b * math.log1p(-x) - torch.log(a) - log_beta + torch.log1p(tail)
 
 
 def _inverse_softplus(x: torch.Tensor) -> torch.Tensor:
@@ -41,11 +62,27 @@ class BetaMetaPolicy(nn.Module):
     sums the independent log-densities (in the hyperparameters' own ranges), so a REINFORCE
     update of several hyperparameters is still one scalar objective.
 
-    **Parametrisation.** The policy is trained by an Adam-type optimiser (t-Adam in the
-    reference) with one REINFORCE step per meta round. Such an optimiser moves every
-    parameter by about ``lr`` per step whatever the size of the gradient, so how far the
-    policy's mean can travel in a budget of steps is set by the parametrisation, not by the
-    meta-objective's scale. Two are offered:
+    **The step.** The policy is trained by an Adam-type optimiser (t-Adam in the
+    reference) with one REINFORCE step per meta round (:meth:`reinforce_objective`). Once
+    its statistics have settled, such an optimiser moves every parameter by about ``lr``
+    per step whatever the size of the gradient, so how far the policy's mean can travel in
+    a budget of steps is set by the parametrisation, not by the meta-objective's scale.
+    Two details make the step follow the evidence rather than the objective's units and
+    keep the bounds recoverable:
+
+    * every ΔL is divided by the size of the run's first nonzero comparison
+      (``scale_delta``): t-Adam's step is invariant to a constant gradient scale except
+      through its ``eps``, whose effect is worst at the first step: a full ``~1.8 lr`` step
+      in the gradient's sign for a gradient below ``sqrt(eps) = 1e-4``, ~0 for a larger
+      one. Raw, one comparison at noise level (ΔL ``6e-6``) thus moved the mean by 0.1 at
+      meta lr 1e-4 and by 0.48 at 1e-3, while a clear one moved it by ~0;
+    * a draw is clamped to ``[1e-6, 1 - 1e-6]`` (unit position), and :meth:`log_probs`
+      scores a clamped draw as the atom ``P(u <= 1e-6)`` (or ``P(u >= 1 - 1e-6)``) it
+      stands for. The density at the clamp point, used before, has a score of the wrong
+      sign for the draws it stands for, so a policy near a bound whose clamped draws lost
+      was pushed further in and stayed there.
+
+    **Parametrisation.** Two are offered:
 
     * ``"mean_concentration"`` (default): the network outputs the logit of the mean ``m``
       and the log of the total concentration above a floor,
@@ -91,6 +128,9 @@ class BetaMetaPolicy(nn.Module):
             instead of one network with ``2 n`` outputs, so that the hyperparameters learn
             without sharing parameters or optimiser statistics (used for one alpha per
             agent). Defaults to ``False``.
+        scale_delta: divide every ΔL by the size of the first nonzero comparison
+            (:meth:`reinforce_objective`); ``False`` uses ΔL as it is (the step before this
+            scale). Defaults to ``True``.
 
     Examples:
         >>> import torch
@@ -127,6 +167,7 @@ class BetaMetaPolicy(nn.Module):
         input_size: int = 1,
         input_scale: float | None = None,
         independent: bool = False,
+        scale_delta: bool = True,
     ) -> None:
         ranges = {"alpha": (0.0, 1.0)} if ranges is None else ranges
         if not isinstance(ranges, Mapping) or not ranges:
@@ -161,6 +202,8 @@ class BetaMetaPolicy(nn.Module):
             raise ValueError(f"independent must be a bool, got {independent!r}")
         if isinstance(input_scale, bool) or not (math.isfinite(input_scale) and input_scale > 0.0):
             raise ValueError(f"input_scale must be finite and > 0, got {input_scale!r}")
+        if not isinstance(scale_delta, bool):
+            raise ValueError(f"scale_delta must be a bool, got {scale_delta!r}")
         floor = (
             min_total_concentration
             if parametrization == "mean_concentration"
@@ -220,7 +263,10 @@ class BetaMetaPolicy(nn.Module):
         self.register_buffer("low", torch.tensor(lows))
         self.register_buffer("high", torch.tensor(highs))
         self.independent = independent
+        self.scale_delta = scale_delta
         n = len(names)
+        # The Delta L scale per hyperparameter (reinforce_objective); 0 until it is set.
+        self.register_buffer("delta_scale", torch.zeros(n))
         if independent:  # one network (and constant input) per hyperparameter
             self.constant_input = nn.Parameter(torch.full((n, input_size), float(input_scale)))
             self.net = nn.ModuleList([_mlp(input_size, hidden_size, 2) for _ in names])
@@ -289,16 +335,31 @@ class BetaMetaPolicy(nn.Module):
         return self._from_unit(unit.clamp(_UNIT_EPS, 1 - _UNIT_EPS))
 
     def log_probs(self, value: torch.Tensor) -> torch.Tensor:
-        """Log-density of every hyperparameter of ``value`` (shape ``[n]``), in its range.
+        """Log-likelihood of every hyperparameter of ``value`` (shape ``[n]``), in its range.
 
-        The density of ``low + (high - low) u`` is ``Beta(u) / (high - low)``.
+        This is the log-likelihood of what :meth:`sample` returns: draws are clamped to
+        ``[eps, 1 - eps]`` (``eps = 1e-6``, in unit position), so the distribution of a
+        returned value is the Beta density inside and two atoms at the clamp points. Inside,
+        the density of ``low + (high - low) u`` is ``Beta(u) / (high - low)``; at (or beyond)
+        the lower clamp point it is the log-*mass* ``log P(u <= eps)`` of the atom, and at
+        the upper one ``log P(u >= 1 - eps)``. Scoring a clamped draw by the density at
+        ``eps`` instead would give a biased REINFORCE gradient (the draw lay further out,
+        where the density's gradient has the other sign), which pushes a policy whose mean
+        is near a bound further into it.
         """
-        value = torch.as_tensor(value, dtype=self.low.dtype, device=self.low.device)
-        unit = self._to_unit(value.detach())
-        return self.distribution().log_prob(unit) - torch.log(self.high - self.low)
+        value = torch.as_tensor(value, dtype=self.low.dtype, device=self.low.device).detach()
+        a, b = self.concentrations()
+        unit = self._to_unit(value)
+        inside = Beta(a, b).log_prob(unit) - torch.log(self.high - self.low)
+        # the clamp points by the very arithmetic of sample()
+        lower = value <= self._from_unit(torch.full_like(self.low, _UNIT_EPS))
+        upper = value >= self._from_unit(torch.full_like(self.low, 1 - _UNIT_EPS))
+        below = _log_mass_below(a, b, _UNIT_EPS)
+        above = _log_mass_below(b, a, _UNIT_EPS)
+        return torch.where(lower, below, torch.where(upper, above, inside))
 
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
-        """Joint log-density of ``value`` (shape ``[n]``): the sum of :meth:`log_probs`."""
+        """Joint log-likelihood of ``value`` (shape ``[n]``): the sum of :meth:`log_probs`."""
         return self.log_probs(value).sum(-1)
 
     def entropy(self) -> torch.Tensor:
@@ -308,6 +369,90 @@ class BetaMetaPolicy(nn.Module):
     def as_dict(self, value: torch.Tensor) -> dict[str, float]:
         """Name -> float for a ``[n]`` vector of hyperparameter values (for logging)."""
         return dict(zip(self.names, value.detach().cpu().tolist()))
+
+    def reinforce_objective(self, samples: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        r"""The REINFORCE objective of one meta round (to minimise), ΔL in its run's units.
+
+        ``J = sum_i mean_k (ΔL_ki / sigma_i) log pi_i(samples_ki)``, the mean over the
+        comparisons ``k`` whose ``delta`` is finite (NaN: no term). ``sigma_i``, the ΔL scale
+        of hyperparameter ``i`` (buffer ``delta_scale``, saved in the state dict), is the
+        root-mean-square of the first round in which its ΔL were not all 0, this round
+        included, and stays fixed from then on.
+
+        Why: t-Adam, like Adam, moves a parameter by the same amount whatever a constant
+        scale of its gradients, except through ``eps`` (``1e-8``), and that is worst at the
+        first step: for a gradient far above ``sqrt(eps) = 1e-4`` the Student-t weight takes
+        the first gradient for an outlier and the step is ~0, below that it is a full
+        ``~1.8 lr`` step in the gradient's sign. The gradient here is ΔL times the score, so
+        the first step was decided by the meta-objective's units: one comparison at noise
+        level (ΔL ``6e-6``, the first epoch on a small dataset) moved alpha-bar by 0.1 at
+        meta lr 1e-4 and by 0.48 at 1e-3, while a clear first ΔL (``1e-2``) moved it by
+        ~0. Divided by ``sigma``, the first comparison is ``+-1`` in every run and is damped
+        like any first gradient, and, ``sigma`` being a constant, every later step is the
+        one t-Adam takes on the raw ΔL with ``eps`` out of the way: a comparison counts by
+        its size relative to the others. ``scale_delta=False`` uses ΔL as it is (the step
+        before this scale).
+
+        Args:
+            samples: ``[K, n]``, the values the ``K`` sample twins trained with.
+            delta: ``[K, n]`` (or ``[K, 1]``, shared by all hyperparameters), ``ΔL_k`` of
+                sample twin ``k`` against the base twin for the decision hyperparameter
+                ``i`` belongs to; NaN where the comparison cannot be used.
+
+        Returns:
+            The scalar objective; its gradient is the policy's REINFORCE gradient (0 when no
+            comparison is usable or every ΔL so far was 0).
+
+        Examples:
+            >>> import torch
+            >>> _ = torch.manual_seed(0)
+            >>> policy = BetaMetaPolicy()
+            >>> samples = torch.tensor([[0.7], [0.2]])
+            >>> objective = policy.reinforce_objective(samples, torch.tensor([[3.0], [-4.0]]))
+            >>> policy.delta_scale  # the RMS of 3 and -4, the first round's
+            tensor([3.5355])
+            >>> expected = (3 * policy.log_prob(samples[0]) - 4 * policy.log_prob(samples[1]))
+            >>> torch.allclose(objective, expected / 12.5**0.5 / 2)
+            True
+            >>> _ = policy.reinforce_objective(samples[:1], torch.tensor([[1e-6]]))
+            >>> policy.delta_scale  # fixed from the first round on
+            tensor([3.5355])
+        """
+        samples = torch.as_tensor(samples, dtype=self.low.dtype, device=self.low.device)
+        n = self.num_hyperparameters
+        if samples.dim() != 2 or samples.shape[1] != n:
+            raise ValueError(f"samples must have shape [K, {n}], got {tuple(samples.shape)}")
+        k = samples.shape[0]
+        delta = torch.as_tensor(delta, device=self.low.device).detach()
+        if delta.dim() != 2 or delta.shape[0] != k or delta.shape[1] not in (1, n):
+            raise ValueError(
+                f"delta must have shape [{k}, {n}] or [{k}, 1], got {tuple(delta.shape)}"
+            )
+        delta = delta.expand(-1, n)
+        usable = torch.isfinite(delta)
+        counts = usable.sum(0)  # [n]
+        if self.scale_delta:
+            delta = delta / self._delta_scale(delta, usable, counts)
+        log_probs = torch.stack([self.log_probs(sample) for sample in samples])  # [K, n]
+        terms = delta.to(log_probs.dtype).nan_to_num() * log_probs
+        return (terms.sum(0) / counts.clamp_min(1).to(terms.dtype)).sum()
+
+    @torch.no_grad()
+    def _delta_scale(
+        self, delta: torch.Tensor, usable: torch.Tensor, counts: torch.Tensor
+    ) -> torch.Tensor:
+        """The divisor ``[n]`` of one round's ``delta [K, n]``; sets the scale if it is unset."""
+        mean_sq = torch.where(usable, delta, 0).double().square().sum(0) / counts.clamp_min(1)
+        unset = self.delta_scale == 0
+        self.delta_scale.copy_(torch.where(unset, mean_sq.sqrt(), self.delta_scale.double()))
+        # still 0: every Delta L so far was 0, this round's too, and its terms are 0
+        scale = self.delta_scale.double()
+        return torch.where(scale > 0, scale, torch.inf)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        # A state saved before the Delta L scale existed has none: it is set afresh.
+        state_dict.setdefault(prefix + "delta_scale", torch.zeros_like(self.delta_scale))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def make_optimizer(self, lr: float = 1e-4, **kwargs) -> TAdam:
         """The reference optimiser of the meta-policy: t-Adam, ``lr=1e-4`` by default."""

@@ -46,8 +46,9 @@ class TwinMetaOptimizer(EpochTrainerBase):
     3. the meta-objective scores every twin on the validation data:
        :math:`\Delta L_k = L(\theta_k) - L(\theta_{base})`;
     4. the meta-policy takes one REINFORCE step on
-       :math:`J = \frac1K \sum_k \Delta L_k \log \pi(\alpha_k) - c_H\, \mathcal{H}(\pi)`
-       (the base twin is the baseline of every sample; ``c_H = 0`` by default);
+       :math:`J = \frac1K \sum_k (\Delta L_k / \sigma) \log \pi(\alpha_k) - c_H\, \mathcal{H}(\pi)`
+       (the base twin is the baseline of every sample; ``c_H = 0`` by default; ``sigma``
+       the running ΔL scale of :meth:`BetaMetaPolicy.reinforce_objective`);
     5. the best twin (a sample wins ties with the base) overwrites the others, optimiser
        state included, and is written into ``world_model``; the loss module's ``alpha``
        (and ``beta``) are set to :math:`\bar\alpha`, the value logged as ``alpha_mean``.
@@ -331,13 +332,8 @@ class TwinMetaOptimizer(EpochTrainerBase):
         usable = torch.isfinite(delta)
         updated = update_policy and bool(usable.any())
         if updated:
-            log_probs = torch.stack([policy.log_probs(sample) for sample in samples])  # [K, n]
-            if self.per_agent:  # hyperparameter i is agent column i
-                terms = delta.to(log_probs.dtype).nan_to_num() * log_probs
-            else:
-                terms = delta.to(log_probs.dtype).nan_to_num() * log_probs.sum(-1, keepdim=True)
-            counts = usable.sum(0).clamp_min(1).to(terms.dtype)
-            objective = (terms.sum(0) / counts).sum()
+            # delta: [K, n] per agent (hyperparameter i is agent column i), else [K, 1]
+            objective = policy.reinforce_objective(samples, delta)
             if self.entropy_coef:
                 objective = objective - self.entropy_coef * policy.entropy()
             self.meta_optimizer.zero_grad()
