@@ -199,9 +199,17 @@ def test_per_agent_agent_without_a_valid_validation_sample_keeps_its_base_twin()
     train, val = _multi(96, 0), _multi(32, 1)
     val["adversary", "mask"][:, 1] = False  # agent 1 has nothing to be scored on
     model = _group_model(train)
-    twins = TwinMetaOptimizer(IDMOLoss(model), WeightedMeanWorst(0.5), per_agent=True)
+    # Enough training for agent 0's twins to score differently: at lr 1e-4 the two damped
+    # t-Adam steps of a 96-sample epoch leave them within 1e-7 of each other, their
+    # meta-objectives round to the same float32 (Delta L = 0, a tie that carries no policy
+    # term), and whether they did depended on the torch build.
+    twins = TwinMetaOptimizer(
+        IDMOLoss(model), WeightedMeanWorst(0.5), per_agent=True, lr=1e-2, batch_size=16
+    )
     stats = twins.train_epoch(train, val)
     assert stats["policy_updated"] == 1.0  # agent 0 still informs the policy
+    # agent 0's comparison (Delta L != 0) set its Delta L scale, agent 1 had none
+    assert twins.policy.delta_scale[0] > 0 and twins.policy.delta_scale[1] == 0
     # agent 1 gave no REINFORCE term: its own network got no gradient, agent 0's did
     assert twins.policy.independent
     for p in twins.policy.net[1].parameters():
