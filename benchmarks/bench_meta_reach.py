@@ -9,15 +9,20 @@ Two parts (issue #9, "Benchmark"):
   ``L``: ``K`` draws ``alpha_k ~ pi`` (``BetaMetaPolicy.sample``), the base twin
   ``alpha-bar = E[pi]`` as the baseline of each, ``dL_k = L(alpha_k) - L(alpha-bar)`` and
   one t-Adam step (``BetaMetaPolicy.make_optimizer``) on
-  ``mean_k dL_k * sum_i log pi(alpha_k)_i`` (``BetaMetaPolicy.log_probs``). The budget is
+  ``mean_k (dL_k / sigma) * sum_i log pi(alpha_k)_i`` (``BetaMetaPolicy.reinforce_objective``,
+  ``sigma`` the size of the run's first nonzero ``dL``). The budget is
   ``--epochs`` (200, the reference profile) epochs of ``R`` rounds each (``R = 1``: one
   round per epoch, the reference; ``R > 1``: ``meta_every`` = batches / R). Printed per
   variant and ``alpha*``, over the seeds: epochs until ``alpha-bar`` first gets within
   ``--tol`` (0.05) of ``alpha*`` (target <= 100 at K = 1, R = 1, for all three), the share of
   the remaining epochs it stays within ``tol``, and the final ``alpha-bar``. Variants: the
   default policy (``parametrization="mean_concentration"``) at K = 1 and K > 1 and at
-  R = 1 and R > 1, the old ``"concentrations"`` form as the baseline, and meta lr 1e-4,
-  3e-4, 1e-3 at K = 1.
+  R = 1 and R > 1, the old ``"concentrations"`` form as the baseline, meta lr 1e-4,
+  3e-4, 1e-3 at K = 1, and the raw-``dL`` step (``scale_delta=False``) at each lr.
+  Then a *noise replay* per meta lr: one comparison of size ``--noise-delta`` (1e-6)
+  pointing down, then ``--replay-rounds`` (50) consistent ones of size 1e-2 pointing up
+  (``dL = -+size`` for a draw above / below alpha-bar); printed: alpha-bar after the first
+  comparison and at the end, with the ``dL`` scale and raw.
 
 * **real** (``--real``; hours of CPU at full scale, resumable): LunarLander,
   ``dataset.size = 20000`` transitions collected once into ``--cache-dir``, split
@@ -46,6 +51,7 @@ Two parts (issue #9, "Benchmark"):
 Run::
 
     python benchmarks/bench_meta_reach.py                      # synthetic part
+    python benchmarks/bench_meta_reach.py --replay-only        # only the noise replay
     python benchmarks/bench_meta_reach.py --real --epochs 100  # real part (resumable)
     python benchmarks/bench_meta_reach.py --real --twin-loss idmo --grid-loss idmo --w 0.5
 """
@@ -85,10 +91,16 @@ def synthetic_run(
     meta_lr: float,
     noise_std: float,
     parametrization: str,
+    scaled: bool = True,
 ) -> list[float]:
     """``alpha-bar`` after every epoch (``epochs`` values) of one synthetic meta run."""
     torch.manual_seed(seed)  # the policy's hidden initialisation
-    policy = BetaMetaPolicy({"alpha": (0.0, 1.0)}, init_mean=0.5, parametrization=parametrization)
+    policy = BetaMetaPolicy(
+        {"alpha": (0.0, 1.0)},
+        init_mean=0.5,
+        parametrization=parametrization,
+        scale_delta=scaled,
+    )
     optimizer = policy.make_optimizer(lr=meta_lr)
     draws = torch.Generator().manual_seed(seed)  # the twins' draws of alpha
     noise = torch.Generator().manual_seed(10_000 + seed)  # the meta-objective's noise
@@ -105,14 +117,38 @@ def synthetic_run(
             samples = torch.stack([policy.sample(generator=draws) for _ in range(num_samples)])
             # dL_k = L(alpha_k) - L(alpha-bar): the base twin is every sample's baseline.
             delta = meta_objective(samples[:, 0]) - meta_objective(mean.expand(num_samples))
-            log_probs = torch.stack([policy.log_probs(s) for s in samples])  # [K, n]
-            terms = delta.to(log_probs.dtype)[:, None] * log_probs.sum(-1, keepdim=True)
-            objective = (terms.sum(0) / num_samples).sum()
+            objective = policy.reinforce_objective(samples, delta[:, None])
             optimizer.zero_grad()
             objective.backward()
             optimizer.step()
         with torch.no_grad():
             trajectory.append(float(policy.mean()[0]))
+    return trajectory
+
+
+def noise_replay(
+    *, meta_lr: float, first: float, later: float, rounds: int, seed: int, scaled: bool
+) -> list[float]:
+    """``alpha-bar`` before and after every round of the noise replay (``rounds + 2`` values).
+
+    One comparison of size ``first`` that prefers a lower alpha, then ``rounds`` of size
+    ``later`` that prefer a higher one. A comparison says only which side is better:
+    ``dL = +size`` for a draw on the worse side of alpha-bar, ``-size`` on the better side.
+    """
+    torch.manual_seed(seed)
+    policy = BetaMetaPolicy(init_mean=0.5, scale_delta=scaled)
+    optimizer = policy.make_optimizer(lr=meta_lr)
+    draws = torch.Generator().manual_seed(seed)
+    trajectory = [float(policy.mean().detach()[0])]
+    for t in range(1 + rounds):
+        sample = policy.sample(generator=draws)
+        side = 1.0 if float(sample[0]) > trajectory[-1] else -1.0  # above alpha-bar: +1
+        delta = first * side if t == 0 else -later * side  # first: lower better; then higher
+        objective = policy.reinforce_objective(sample[None], torch.tensor([[delta]]))
+        optimizer.zero_grad()
+        objective.backward()
+        optimizer.step()
+        trajectory.append(float(policy.mean().detach()[0]))
     return trajectory
 
 
@@ -128,7 +164,9 @@ def reach(trajectory: list[float], target: float, tol: float) -> tuple[int | Non
 
 def synthetic(args: argparse.Namespace) -> dict:
     """Runs and prints every synthetic variant; returns the summary."""
-    base = dict(num_samples=1, rounds_per_epoch=1, meta_lr=1e-4, par="mean_concentration")
+    base = dict(
+        num_samples=1, rounds_per_epoch=1, meta_lr=1e-4, par="mean_concentration", scaled=True
+    )
     variants = [
         ("default K=1 R=1", base),
         (f"default K={args.k} R=1", {**base, "num_samples": args.k}),
@@ -152,6 +190,10 @@ def synthetic(args: argparse.Namespace) -> dict:
                     {**base, "par": "concentrations", "meta_lr": lr},
                 )
             )
+    for lr in args.meta_lrs:  # the step before the dL scale (scale_delta=False)
+        variants.append(
+            (f"default K=1 R=1 raw dL lr={lr:g}", {**base, "meta_lr": lr, "scaled": False})
+        )
     print(
         f"synthetic: L(alpha) = |alpha - alpha*| + N(0, {args.noise_std}^2), t-Adam, "
         f"{args.epochs} epochs of R rounds, tol {args.tol}, seeds {args.synthetic_seeds}"
@@ -175,6 +217,7 @@ def synthetic(args: argparse.Namespace) -> dict:
                     meta_lr=v["meta_lr"],
                     noise_std=args.noise_std,
                     parametrization=v["par"],
+                    scaled=v["scaled"],
                 )
                 first, share = reach(traj, target, args.tol)
                 firsts.append(first)
@@ -199,7 +242,43 @@ def synthetic(args: argparse.Namespace) -> dict:
                 + (f"{statistics.mean(inside):.2f}" if inside else "-")
                 + f" | {statistics.mean(finals):.3f} ± {_sd(finals):.3f} |"
             )
+    summary["noise_replay"] = replay_table(args)
     return summary
+
+
+def replay_table(args: argparse.Namespace) -> list[dict]:
+    """Prints and returns the noise replay (see the module docstring) per meta lr."""
+    print(
+        f"\nnoise replay: 1 comparison of size {args.noise_delta:g} preferring a lower alpha, "
+        f"then {args.replay_rounds} of size 1e-2 preferring a higher one; alpha-bar from 0.5, "
+        f"seeds {args.synthetic_seeds}"
+    )
+    print("| dL | meta lr | after the first (per seed) | at the end (per seed) | end mean |")
+    print("|---|---|---|---|---|")
+    rows = []
+    for scaled in (True, False):
+        for lr in args.meta_lrs:
+            runs = [
+                noise_replay(
+                    meta_lr=lr,
+                    first=args.noise_delta,
+                    later=1e-2,
+                    rounds=args.replay_rounds,
+                    seed=seed,
+                    scaled=scaled,
+                )
+                for seed in range(args.synthetic_seeds)
+            ]
+            after, end = [r[1] for r in runs], [r[-1] for r in runs]
+            rows.append({"scaled": scaled, "meta_lr": lr, "after_first": after, "end": end})
+            print(
+                f"| {'scaled' if scaled else 'raw'} | {lr:g} | "
+                + " ".join(f"{a:.3f}" for a in after)
+                + " | "
+                + " ".join(f"{a:.3f}" for a in end)
+                + f" | {statistics.mean(end):.3f} |"
+            )
+    return rows
 
 
 # ----------------------------------------------------------------------------- real
@@ -485,6 +564,11 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=4, help="K of the K > 1 variants")
     parser.add_argument("--rounds", type=int, default=4, help="rounds per epoch (R > 1)")
     parser.add_argument("--meta-lrs", type=float, nargs="+", default=[1e-4, 3e-4, 1e-3])
+    parser.add_argument("--noise-delta", type=float, default=1e-6, help="noise replay: first dL")
+    parser.add_argument("--replay-rounds", type=int, default=50, help="noise replay: rounds after")
+    parser.add_argument(
+        "--replay-only", action="store_true", help="synthetic part: only the noise replay"
+    )
     # real
     parser.add_argument("--real", action="store_true", help="run the LunarLander part")
     parser.add_argument("--size", type=int, default=20_000)
@@ -515,7 +599,7 @@ def main() -> None:
     else:
         torch.set_num_threads(1)
         args.epochs = args.synthetic_epochs
-        summary = synthetic(args)
+        summary = {"noise_replay": replay_table(args)} if args.replay_only else synthetic(args)
     if args.summary and summary:
         Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary).write_text(json.dumps(summary, indent=1))
