@@ -4,8 +4,8 @@
 # The meta-policy takes one step per epoch, and t-Adam's first steps are damped (its
 # Student-t weight treats the first gradients as outliers): at the reference meta lr (1e-4)
 # alpha-bar barely leaves 0.5 in 20 steps, so this profile uses 1e-3 to show it move
-# (0.50 -> 0.60 in 20 epochs, measured). Not the study's numbers: the study is
-# `profile=reference` (the default).
+# (measured after 20 epochs: 0.98 / 0.50 / 0.65 at seeds 0 / 1 / 2). Not the study's
+# numbers: the study is `profile=reference` (the default).
 train:
   epochs: 20              # passes over the training split
 meta:
