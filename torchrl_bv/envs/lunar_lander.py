@@ -43,6 +43,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_bv._checks import is_real
 from torchrl_bv.data.keys import KEYS
 
 __all__ = [
@@ -138,7 +139,7 @@ def _hull(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
 
 
 def _check_nonnegative(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+    if not is_real(value) or not value >= 0:
         raise ValueError(f"{name} must be a number >= 0, got {value!r}.")
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}.")

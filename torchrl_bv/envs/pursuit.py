@@ -18,6 +18,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_bv._checks import is_real
+
 __all__ = ["CAPTURE_RADIUS", "PursuitReward", "prey_distances"]
 
 #: Predator radius + prey radius in mpe2 ``simple_tag``: closer than this is a capture.
@@ -74,7 +76,7 @@ class PursuitReward(nn.Module):
     ) -> None:
         weights = (("capture_reward", capture_reward), ("distance_weight", distance_weight))
         for name, value in weights:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if not is_real(value):
                 raise ValueError(f"{name} must be a number, got {value!r}.")
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}.")

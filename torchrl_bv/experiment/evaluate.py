@@ -41,6 +41,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.environments import YARDSTICKS, Environment, get_environment
 from torchrl_bv.experiment.build import SEED_MAX, build
 from torchrl_bv.experiment.device import resolve_device
@@ -71,7 +72,7 @@ _NOT_AVERAGED = ("episode", "seed")
 # ------------------------------------------------------------------ configuration
 def _int_at_least(cfg: DictConfig, key: str, low: int) -> int:
     value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+    if not is_int(value) or value < low:
         raise ConfigError(f"{key}: expected an integer >= {low}, got {value!r}.")
     return value
 
@@ -111,7 +112,7 @@ def check_evaluate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"seed: seed + episodes - 1 must be at most 2**64 - 1, got {seed}.")
     if cfg.max_steps is not None:
         _int_at_least(cfg, "max_steps", 1)
-    if any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in cfg.horizons):
+    if any(not is_int(h) or h < 1 for h in cfg.horizons):
         raise ConfigError(f"horizons: expected integers >= 1, got {list(cfg.horizons)}.")
     unknown = [name for name in cfg.yardsticks if name not in YARDSTICKS]
     if unknown:

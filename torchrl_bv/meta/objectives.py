@@ -30,6 +30,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from torchrl_bv._checks import is_int, is_real
 from torchrl_bv.objectives import functional as F
 from torchrl_bv.objectives.common import valid_mask
 
@@ -133,7 +134,7 @@ def objective_stats(objective: object) -> dict[str, float]:
 
 
 def _check_batch_size(batch_size: int) -> int:
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+    if not is_int(batch_size) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
     return batch_size
 
@@ -258,7 +259,7 @@ class WeightedMeanWorst:
     """
 
     def __init__(self, w: float = 0.5, *, shift: str = "utopia", batch_size: int = 16384) -> None:
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 1.0:
+        if not is_real(w) or not 0.0 <= w <= 1.0:
             raise ValueError(f"w must be a float in [0, 1], got {w!r}")
         self.w = float(w)
         self.shift = _check_shift(shift)
@@ -315,7 +316,7 @@ class _OpenLoopWindows:
         batch_size: int,
         window_sampler: Callable[..., TensorDictBase] | None,
     ) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        if not is_int(horizon) or horizon < 1:
             raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
         if num_sequences is not None and (
             isinstance(num_sequences, bool)
@@ -323,7 +324,7 @@ class _OpenLoopWindows:
             or num_sequences < 1
         ):
             raise ValueError(f"num_sequences must be None or a positive int, got {num_sequences!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int):
+        if not is_int(seed):
             raise ValueError(f"seed must be an int, got {seed!r}")
         self.horizon = horizon
         self.num_sequences = num_sequences

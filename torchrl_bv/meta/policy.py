@@ -10,6 +10,7 @@ from torch import nn
 from torch.distributions import Beta
 from torch.nn import functional as F
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.meta._twins import per_agent_names
 from torchrl_bv.optim import TAdam
 
@@ -189,7 +190,7 @@ class BetaMetaPolicy(nn.Module):
             lows.append(low)
             highs.append(high)
         for field, value in (("hidden_size", hidden_size), ("input_size", input_size)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if not is_int(value) or value < 1:
                 raise ValueError(f"{field} must be a positive int, got {value!r}")
         for field, value in (
             ("min_concentration", min_concentration),

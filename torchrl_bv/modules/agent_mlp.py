@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.modules.stacking import check_num_learners, repeat_learners
 
 
@@ -57,14 +58,12 @@ class AgentMLP(nn.Module):
     ) -> None:
         super().__init__()
         for name, value in (("in_features", in_features), ("out_features", out_features)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if not is_int(value) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
-        if n_agents is not None and (
-            isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 1
-        ):
+        if n_agents is not None and (not is_int(n_agents) or n_agents < 1):
             raise ValueError(f"n_agents must be None or a positive int, got {n_agents!r}.")
         hidden_sizes = tuple(hidden_sizes)
-        if any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden_sizes):
+        if any(not is_int(h) or h < 1 for h in hidden_sizes):
             raise ValueError(
                 f"hidden_sizes must be a sequence of positive ints, got {hidden_sizes!r}."
             )

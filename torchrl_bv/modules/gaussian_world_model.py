@@ -16,6 +16,7 @@ from torch.distributions import Independent, Normal
 from torch.nn import functional as F
 from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
+from torchrl_bv._checks import is_int, is_real
 from torchrl_bv.modules.agent_mlp import AgentMLP
 from torchrl_bv.modules.normalizer import Normalizer
 from torchrl_bv.modules.stacking import check_num_learners, check_stacked, repeat_learners
@@ -149,7 +150,7 @@ class GaussianWorldModel(TensorDictModuleBase):
         normalizer_eps: float = 1e-6,
     ) -> None:
         for name, value in (("observation_dim", observation_dim), ("action_dim", action_dim)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if not is_int(value) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
         if group is not None and (not isinstance(group, str) or not group):
             raise ValueError(f"group must be None or a non-empty str, got {group!r}.")
@@ -165,7 +166,7 @@ class GaussianWorldModel(TensorDictModuleBase):
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}.")
         for name, value in (("min_log_std", min_log_std), ("max_log_std", max_log_std)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if not is_real(value):
                 raise ValueError(f"{name} must be a float, got {value!r}.")
             if not math.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}.")

@@ -20,6 +20,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torch.distributions import Distribution
 
+from torchrl_bv._checks import is_int
+
 __all__ = [
     "DistributionWorldModel",
     "ProbabilisticWorldModel",
@@ -186,9 +188,7 @@ class DistributionWorldModel(TensorDictModuleBase):
         for name, key in (("observation", observation), ("action", action)):
             if key not in module_in:
                 raise ValueError(f"{name} key {key!r} is not one of module.in_keys {module_in}.")
-        if n_agents is not None and (
-            isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 1
-        ):
+        if n_agents is not None and (not is_int(n_agents) or n_agents < 1):
             raise ValueError(f"n_agents must be None or a positive int, got {n_agents!r}.")
         super().__init__()
         self.module = module

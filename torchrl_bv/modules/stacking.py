@@ -14,6 +14,8 @@ from collections.abc import Iterable
 import torch
 from torch import nn
 
+from torchrl_bv._checks import is_int
+
 __all__ = ["check_num_learners", "check_stacked", "repeat_learners"]
 
 
@@ -41,7 +43,7 @@ def repeat_learners(
 
 def check_num_learners(num_learners: int) -> int:
     """Returns ``num_learners`` if it is a positive int, else raises :class:`ValueError`."""
-    if isinstance(num_learners, bool) or not isinstance(num_learners, int) or num_learners < 1:
+    if not is_int(num_learners) or num_learners < 1:
         raise ValueError(f"num_learners must be a positive int, got {num_learners!r}.")
     return num_learners
 

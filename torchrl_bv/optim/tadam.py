@@ -9,6 +9,7 @@ from typing import Any
 import torch
 from torch.optim import Optimizer
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.optim._flat import FlatState
 
 __all__ = ["TAdam"]
@@ -101,7 +102,7 @@ class TAdam(Optimizer):
             raise ValueError(f"weight_decay must be >= 0, got {weight_decay!r}")
         if not 0.0 <= float(amsgrad) <= 1.0:
             raise ValueError(f"amsgrad must be a bool or a float in [0, 1], got {amsgrad!r}")
-        if isinstance(stacked_dims, bool) or not isinstance(stacked_dims, int) or stacked_dims < 0:
+        if not is_int(stacked_dims) or stacked_dims < 0:
             raise ValueError(f"stacked_dims must be an int >= 0, got {stacked_dims!r}")
         defaults = {
             "lr": lr,

@@ -28,6 +28,7 @@ import json
 import math
 from pathlib import Path
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.experiment.errors import ConfigError, RunDirectoryError
 from torchrl_bv.files import atomic_write_text
 from torchrl_bv.report.evaluation import closed_loop_section
@@ -122,7 +123,7 @@ def make_report(
         >>> sorted(p.name for p in out.glob("*.png"))
         ['alpha_curves_lunar_lander.png']
     """
-    if isinstance(last_epochs, bool) or not isinstance(last_epochs, int) or last_epochs < 1:
+    if not is_int(last_epochs) or last_epochs < 1:
         raise ConfigError(f"last_epochs: expected an integer >= 1, got {last_epochs!r}.")
     directory = Path(directory)
     runs = find_runs(directory)

@@ -22,6 +22,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
+from torchrl_bv._checks import is_int, is_real
 from torchrl_bv.names import LOG_KEYS, EpochLogKeys
 from torchrl_bv.objectives import functional as F
 from torchrl_bv.objectives.common import check_trainable
@@ -69,13 +70,13 @@ def _check_val_objectives(
 
 
 def _positive_int(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    if not is_int(value) or value < 1:
         raise ValueError(f"{name} must be a positive int, got {value!r}")
     return value
 
 
 def _non_negative_float(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0.0:
+    if not is_real(value) or not value >= 0.0:
         raise ValueError(f"{name} must be a float >= 0, got {value!r}")
     return float(value)
 
@@ -165,7 +166,7 @@ class EpochTrainerBase(ABC):
                 "meta_objective must be a callable (world_model, data) -> float, got "
                 f"{meta_objective!r}"
             )
-        if isinstance(seed, bool) or not isinstance(seed, int):
+        if not is_int(seed):
             raise ValueError(f"seed must be an int, got {seed!r}")
         for name, value in (("drop_last", drop_last), ("val_statistics", val_statistics)):
             if not isinstance(value, bool):

@@ -16,6 +16,7 @@ from torchrl.record.loggers import Logger, get_logger
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.files import BackgroundWriter, atomic_write_text
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.trainers.checkpoint import (
@@ -103,7 +104,7 @@ def _truncate_csv_logs(logger: CSVLogger, last_step: int) -> None:
 
 
 def _check_positive(name: str, value: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    if not is_int(value) or value < 1:
         raise ValueError(f"{name} must be a positive int, got {value!r}")
 
 

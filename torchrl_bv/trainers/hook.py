@@ -10,6 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import Trainer
 from torchrl.trainers.trainers import OptimizationStepper
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.trainers.protocol import EpochTrainer, check_trainer
 
 __all__ = ["OfflineEpochs", "TwinMetaHook"]
@@ -39,7 +40,7 @@ class OfflineEpochs:
     init_random_frames = 0
 
     def __init__(self, train_data: TensorDictBase, epochs: int) -> None:
-        if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        if not is_int(epochs) or epochs < 1:
             raise ValueError(f"epochs must be a positive int, got {epochs!r}")
         self.train_data = train_data
         self.epochs = epochs
