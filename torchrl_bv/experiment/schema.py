@@ -127,6 +127,9 @@ class TrainRunConfig:
     threads: int = 1
     device: str = "cpu"
     logger: str = "csv"
+    # coefficient -> list of fixed values: one stacked run of every member (open keys,
+    # so `population.alpha=[0,0.5,1]` needs no `+`; checked in experiment/population.py)
+    population: Any = field(default_factory=dict)
 
 
 @dataclass
@@ -152,6 +155,10 @@ def register_schemas() -> None:
         >>> "_bv_train_schema.yaml" in ConfigStore.instance().list("")
         True
     """
+    from omegaconf import OmegaConf
+
     cs = ConfigStore.instance()
-    cs.store(name="_bv_train_schema", node=TrainRunConfig)
+    train = OmegaConf.structured(TrainRunConfig)
+    OmegaConf.set_struct(train.population, False)  # any declared coefficient, without `+`
+    cs.store(name="_bv_train_schema", node=train)
     cs.store(name="_bv_collect_schema", node=CollectRunConfig)

@@ -274,6 +274,10 @@ def _write_hydra_record(cfg: DictConfig, run_dir: RunDirectory) -> None:
 def _train_locked(
     cfg: DictConfig, run_dir: RunDirectory, callbacks: Sequence[Callable]
 ) -> dict[str, Any]:
+    if cfg.get("population"):  # several fixed-coefficient runs in one stacked pass
+        from torchrl_bv.experiment.population import train_population
+
+        return train_population(cfg, run_dir, callbacks)
     fresh = not run_dir.has_started() and not run_dir.is_finished()
     for leftover in run_dir.remove_leftovers():
         log.info("removed %s, left by an interrupted write", leftover)
@@ -579,6 +583,7 @@ def _build_components(
     splits: Any,
     optimizers: dict[str, OptimizerOptions],
     device: torch.device | None = None,
+    population: dict[str, list[float]] | None = None,
 ) -> dict[str, Any]:
     """Model, loss, objectives and trainer of the run, with everything on ``device``.
 
@@ -586,7 +591,8 @@ def _build_components(
     every device), then moved; the loss's coefficient buffers, the twins and the model's
     optimiser follow it. The meta-policy, its t-Adam state and the batch-order generator
     stay on the CPU (one small network evaluated once per meta round; its draws are moved
-    to the twins' device).
+    to the twins' device). With ``population`` (coefficient -> values), the trainer is a
+    :class:`~torchrl_bv.trainers.PopulationTrainer` of those members.
     """
     moved = device is not None and device != torch.device("cpu")
     from torchrl_bv.meta import BetaMetaPolicy, TwinMetaOptimizer
@@ -653,6 +659,10 @@ def _build_components(
                 per_agent=per_agent,
                 **common,
             )
+        elif population:
+            from torchrl_bv.trainers import PopulationTrainer
+
+            trainer = PopulationTrainer(loss, population, meta_objective, **common)
         else:
             trainer = FixedAlphaTrainer(loss, meta_objective, **common)
     except ValueError as err:

@@ -145,8 +145,8 @@ class _TwinsBase(ABC):
         names: list[str],
         num_twins: int = TWINS,
     ) -> None:
-        if isinstance(num_twins, bool) or not isinstance(num_twins, int) or num_twins < 2:
-            raise ValueError(f"num_twins must be an int >= 2, got {num_twins!r}")
+        if isinstance(num_twins, bool) or not isinstance(num_twins, int) or num_twins < 1:
+            raise ValueError(f"num_twins must be a positive int, got {num_twins!r}")
         self.world_model = world_model
         self.loss_module = loss_module
         self.names = list(names)
@@ -196,6 +196,19 @@ class _TwinsBase(ABC):
 
         Returns:
             ``(loss, nll_mean [T, M], nll_worst [T, M])``.
+        """
+        raise NotImplementedError
+
+    @abstractmethod
+    def step_nll(self, batch: TensorDictBase, prepared):
+        """:meth:`step`, also returning the per-sample NLL of every learner and column.
+
+        Returns:
+            ``(loss, nll_mean [T, M], nll_worst [T, M], nll [*B, T M], mask)``: ``nll``
+            detached, learner-major columns (learner ``t`` owns columns ``t M .. t M + M -
+            1``), ``mask`` laid out like it (``None``: all valid). Used by
+            :class:`~torchrl_bv.trainers.PopulationTrainer` for the per-learner metrics
+            that need the samples (the SPMO branch).
         """
         raise NotImplementedError
 
@@ -308,6 +321,28 @@ class VmapTwins(_TwinsBase):
         objective, mean, worst = self._vmapped(self._stacked, prepared, batch)
         return objective.sum(), mean, worst
 
+    def _one_nll(self, params: TensorDictBase, hyper: torch.Tensor, batch: TensorDictBase):
+        """:meth:`_one`, and that twin's per-sample NLL ``[*B, M]`` (detached)."""
+        with params.to_module(self.world_model):
+            nll = -self.world_model.agent_log_prob(batch)
+            mask = self.loss_module.valid_mask(batch)
+            coefficients = {name: hyper[i] for name, i in self.index.items()}
+            mean, worst = column_stats(nll, mask)
+            objective = self.loss_module.objective(nll, mask, **coefficients)
+            return objective, mean, worst, nll.detach()
+
+    def step_nll(self, batch: TensorDictBase, prepared: torch.Tensor):
+        if not hasattr(self, "_vmapped_nll"):
+            self._vmapped_nll = torch.vmap(self._one_nll, in_dims=(0, 0, None))
+        objective, mean, worst, nll = self._vmapped_nll(self._stacked, prepared, batch)
+        batch_shape = batch.batch_size
+        nll = nll.movedim(0, -2).reshape(*batch_shape, -1)  # [*B, T M], learner-major
+        mask = self.loss_module.valid_mask(batch)
+        if mask is not None:
+            mask = mask.unsqueeze(-2).expand(*batch_shape, self.num_twins, mask.shape[-1])
+            mask = mask.reshape(*batch_shape, -1)
+        return objective.sum(), mean, worst, nll, mask
+
 
 class BatchedTwins(_TwinsBase):
     """The twins as ``T`` times the agents of the model's stacked copy (``stacked(T)``).
@@ -408,6 +443,10 @@ class BatchedTwins(_TwinsBase):
         return coefficients
 
     def step(self, batch: TensorDictBase, prepared: dict[str, torch.Tensor]):
+        objective, mean, worst, _, _ = self.step_nll(batch, prepared)
+        return objective, mean, worst
+
+    def step_nll(self, batch: TensorDictBase, prepared: dict[str, torch.Tensor]):
         dim = batch.batch_dims
         nlls = []
         for sub, twin in zip(self._subs, self._copies):
@@ -432,7 +471,13 @@ class BatchedTwins(_TwinsBase):
         # Columns are reduced independently and summed: one call = the sum of the T losses.
         objective = self.loss_module.objective(nll, mask, **prepared)
         mean, worst = column_stats(nll, mask)
-        return objective, mean.view(self.num_twins, -1), worst.view(self.num_twins, -1)
+        return (
+            objective,
+            mean.view(self.num_twins, -1),
+            worst.view(self.num_twins, -1),
+            nll.detach(),
+            mask,
+        )
 
 
 def make_twins(

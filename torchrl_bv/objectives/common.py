@@ -530,6 +530,15 @@ class NLLLossBase:
         """
         return None
 
+    def column_mean_branch(
+        self, nll: torch.Tensor, mask: torch.Tensor | None = None, **coefficients
+    ) -> torch.Tensor | None:
+        """:meth:`mean_branch` per column (``[M]``, coefficients overridable), or None.
+
+        ``None`` for the losses without a switch (every loss but the SPMO forms).
+        """
+        return None
+
     # An older alias of :meth:`objective` (the name the docs use), kept for its callers.
     def loss_from_nll(
         self, nll: torch.Tensor, mask: torch.Tensor | None = None, **coefficients

@@ -266,6 +266,32 @@ class SPMOLossBase(NLLLossFamily):
         tail = self._tail(shifted, mask, self.coefficient_values())
         return F.spmo_mean_branch(F.column_mean(shifted, mask), tail, self.alpha)
 
+    def column_mean_branch(
+        self, nll: torch.Tensor, mask: torch.Tensor | None = None, **coefficients
+    ) -> torch.Tensor:
+        """Per column, 1.0 where ``L_mean >= alpha L_tail``, else 0.0: ``[*B, M] -> [M]``.
+
+        :meth:`mean_branch` before its mean over the columns, with the coefficients
+        overridable per column as in :meth:`objective` (e.g. one ``alpha`` per learner
+        of a :class:`~torchrl_bv.trainers.PopulationTrainer`); detached.
+
+        Examples:
+            >>> import torch
+            >>> from torchrl_bv.modules import GaussianWorldModel
+            >>> from torchrl_bv.objectives import SPMOLoss
+            >>> loss = SPMOLoss(GaussianWorldModel(2, 1))
+            >>> nll = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]])  # mean 1, worst 2
+            >>> loss.column_mean_branch(nll, alpha=torch.tensor([0.5, 0.6])).tolist()
+            [1.0, 0.0]
+        """
+        with torch.no_grad():
+            values = self.coefficient_values()
+            values.update({k: v for k, v in coefficients.items() if k in values and v is not None})
+            shifted, _ = F.utopia_shift(nll, mask, self.utopia)
+            tail = self._tail(shifted, mask, values)
+            mean = F.column_mean(shifted, mask)
+            return torch.ge(mean, tail * values["alpha"]).to(mean.dtype)
+
     def _extra_out_keys(self) -> list[str]:
         return [OUTPUT_KEYS.spmo_mean_branch, *super()._extra_out_keys()]
 

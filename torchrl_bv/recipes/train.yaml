@@ -64,6 +64,14 @@ eval:                     # final evaluation on the TEST split, written to resul
   horizons: [1, 10]       # open-loop NLL horizons H, steps ahead (1: the one-step NLL); raw NLL
   num_sequences: 256      # windows per horizon (fewer if the split holds fewer)
 
+# Several fixed-coefficient learners in one stacked pass: coefficient -> list of values, e.g.
+# 'population.alpha=[0,0.1,0.2]' (quoted, with brackets) trains one model per alpha at once
+# (the members see the mini-batches separate runs with this seed would see) and writes one
+# complete run directory per member, alpha=0/, alpha=0.1/, ..., below the run directory, as a
+# sweep over loss.alpha would; several keys give every combination. Any coefficient the loss
+# declares (alpha, beta, q); fixed-coefficient recipes only (not a *_mo one). See docs/usage.md.
+population: {}            # coefficient -> list of values; {}: one model (the loss's own values)
+
 resume: false             # continue the run found in the run directory (from its last checkpoint)
 threads: 1                # torch intra-op threads per run; the models are small, so one thread is fastest
                           # (and a sweep runs one run per core); 0 keeps torch's default (all cores)

@@ -39,6 +39,7 @@ NOT_THE_EXPERIMENT: tuple[str, ...] = (
     "dataset.cache_dir",  # where a collected dataset is cached: its name holds what made it
     "dataset.keyboard",  # the window of `collect ... operator=keyboard`, unused by train
     "val_objectives",  # extra validation scores, logged only (own seeds, no training effect)
+    "population",  # {} in every run (a population's members record their own loss values)
 )
 # There is no logger choice in the config (the CSV logger is fixed) and no output path: the
 # run directory is Hydra's, outside config.yaml. ``split.seed`` follows ``seed`` unless

@@ -3,8 +3,8 @@
 :class:`EpochTrainer` (``protocol.py``) is what :func:`fit`, :class:`TwinMetaHook`,
 :func:`run_fingerprint` and :func:`load_world_model` use of a trainer;
 :class:`EpochTrainerBase` implements it up to one method, and :class:`FixedAlphaTrainer`
-(the fixed-alpha baselines) and :class:`~torchrl_bv.meta.TwinMetaOptimizer` (the twins)
-build on it.
+(the fixed-alpha baselines), :class:`PopulationTrainer` (several fixed-coefficient learners
+in one stacked pass) and :class:`~torchrl_bv.meta.TwinMetaOptimizer` (the twins) build on it.
 """
 
 from torchrl_bv.trainers.base import EpochTrainerBase, learner_groups, learner_layout
@@ -21,6 +21,7 @@ from torchrl_bv.trainers.errors import CheckpointError, TrainingError
 from torchrl_bv.trainers.fit import fit, scalars_dir
 from torchrl_bv.trainers.fixed import FixedAlphaTrainer
 from torchrl_bv.trainers.hook import OfflineEpochs, TwinMetaHook
+from torchrl_bv.trainers.population import PopulationTrainer
 from torchrl_bv.trainers.protocol import WORLD_MODEL_STATE, EpochTrainer, check_trainer
 
 __all__ = [
@@ -31,6 +32,7 @@ __all__ = [
     "EpochTrainerBase",
     "FixedAlphaTrainer",
     "OfflineEpochs",
+    "PopulationTrainer",
     "TrainingError",
     "TwinMetaHook",
     "check_trainer",

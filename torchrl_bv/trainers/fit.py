@@ -92,7 +92,8 @@ def _truncate_csv_logs(logger: CSVLogger, last_step: int) -> None:
     short by a kill is dropped too. Each file is rewritten atomically.
     """
     folder = Path(logger.experiment.log_dir) / "scalars"
-    for path in sorted(folder.glob("*.csv")) if folder.is_dir() else ():
+    # rglob: a PopulationTrainer's statistics are "<member>/<name>", one folder per member
+    for path in sorted(folder.rglob("*.csv")) if folder.is_dir() else ():
         with open(path, newline="") as f:
             text = f.read()
         rows = [row for row in csv.reader(io.StringIO(text)) if row and _step(row) <= last_step]

@@ -1,0 +1,422 @@
+"""A population of fixed-coefficient learners trained as one stacked model.
+
+A grid search over a loss coefficient (``alpha = 0, 0.1, ..., 1``) trains one model per
+value on the same data; :class:`PopulationTrainer` trains them all at once, as the
+learners of the model's stacked copy (``world_model.stacked(T)``, one batched matrix
+product per layer), stepped by one optimiser with one learner per member (t-Adam's
+Student-t statistics per member), exactly like the twins of
+:class:`~torchrl_bv.meta.TwinMetaOptimizer` but with no meta-policy and no winner:
+member ``t`` keeps its own coefficients for the whole run.
+
+Every member sees the mini-batches a separate :class:`~torchrl_bv.trainers.FixedAlphaTrainer`
+run with the same seed sees (one shuffle per epoch from the same generator), and reports
+the same statistics, so a member's numbers equal a separate run's within the rounding
+of the batched matrix products (measured in ``tests/test_population.py``; a population
+of one is bitwise a single run).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.objectives import LossModule
+
+from torchrl_bv.names import LOG_KEYS
+from torchrl_bv.optim import TAdam
+from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
+from torchrl_bv.trainers.base import EpochTrainerBase
+from torchrl_bv.trainers.checkpoint import digest
+from torchrl_bv.trainers.errors import TrainingError
+
+__all__ = ["MEMBER_SEPARATOR", "PopulationTrainer", "member_name", "population_members"]
+
+#: Between a member's name and a statistic in :meth:`PopulationTrainer.train_epoch`'s
+#: keys (``"alpha=0.1/train_nll_mean"``; a CSV logger writes ``scalars/alpha=0.1/*.csv``).
+MEMBER_SEPARATOR = "/"
+
+
+def _format(value: float) -> str:
+    return f"{value:g}" if float(value) == float(f"{value:g}") else repr(float(value))
+
+
+def member_name(coefficients: Mapping[str, float]) -> str:
+    """The name of a member, as a sweep names its run: ``"alpha=0.1"``, ``"alpha=0,q=0.5"``.
+
+    Examples:
+        >>> member_name({"alpha": 0.1})
+        'alpha=0.1'
+        >>> member_name({"alpha": 1.0, "beta": 1e-4})
+        'alpha=1,beta=0.0001'
+    """
+    return ",".join(f"{name}={_format(value)}" for name, value in coefficients.items())
+
+
+def population_members(
+    loss_module: LossModule, coefficients: Mapping[str, Sequence[float]]
+) -> list[dict[str, float]]:
+    """Every combination of the given values, each checked against the loss's bounds.
+
+    The members are the Cartesian product of the lists, in the order given (the last
+    name varies fastest), as a sweep over the same values would run them.
+
+    Raises:
+        ValueError: one line naming the coefficient: an empty mapping or list, a name the
+            loss does not declare (``loss_module.coefficients``), a value outside its
+            bounds, or a member given twice.
+
+    Examples:
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import SPMOLoss
+        >>> loss = SPMOLoss(GaussianWorldModel(2, 1))
+        >>> population_members(loss, {"alpha": [0, 0.5], "beta": [1e-4]})
+        [{'alpha': 0.0, 'beta': 0.0001}, {'alpha': 0.5, 'beta': 0.0001}]
+        >>> population_members(loss, {"q": [0.1]})
+        Traceback (most recent call last):
+        ...
+        ValueError: population: SPMOLoss declares no coefficient 'q' (its coefficients: alpha, beta)
+    """
+    declared = dict(getattr(loss_module, "coefficients", None) or {})
+    loss_name = type(loss_module).__name__
+    if not isinstance(coefficients, Mapping) or not coefficients:
+        raise ValueError(
+            "population: expected a mapping coefficient -> list of values, e.g. "
+            f"{{'alpha': [0, 0.5, 1]}}, got {coefficients!r}"
+        )
+    bounds = loss_module.coefficient_bounds() if declared else {}
+    lists = {}
+    for name, values in coefficients.items():
+        if name not in declared:
+            have = ", ".join(declared) or "none"
+            raise ValueError(
+                f"population: {loss_name} declares no coefficient {name!r} (its coefficients: "
+                f"{have})"
+            )
+        if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
+            raise ValueError(
+                f"population.{name}: expected a list of values, e.g. [0, 0.5, 1], got {values!r}"
+            )
+        if not values:
+            raise ValueError(f"population.{name}: expected at least one value, got an empty list")
+        checked = []
+        for value in values:
+            try:
+                checked.append(float(bounds[name].check(name, value)))
+            except ValueError as err:
+                raise ValueError(f"population.{name}: {err}") from None
+        lists[name] = checked
+    members = [dict(zip(lists, combo)) for combo in itertools.product(*lists.values())]
+    seen: dict[tuple, int] = {}
+    for member in members:
+        key = tuple(member.values())
+        if key in seen:
+            raise ValueError(
+                f"population: the member {member_name(member)} is given twice (each member "
+                "must differ from the others)"
+            )
+        seen[key] = 1
+    return members
+
+
+class PopulationTrainer(EpochTrainerBase):
+    """Trains ``T`` copies of a model, each with its own fixed loss coefficients, at once.
+
+    An :class:`~torchrl_bv.trainers.EpochTrainer` for the whole population, so
+    :func:`~torchrl_bv.trainers.fit` runs, checkpoints and resumes it. The members are
+    the learners of the twins' stacked machinery (``torchrl_bv/meta/_twins.py``: the
+    model's ``stacked(T)`` copy, or :func:`torch.vmap` for other world models, with
+    per-learner masks and one t-Adam learner per member and agent), all initialised from
+    the model's weights, trained on the same mini-batches (one shuffle per epoch from the
+    trainer's generator, as :class:`~torchrl_bv.trainers.FixedAlphaTrainer`), each with its
+    own coefficients. Member ``t``'s statistics are those a separate ``FixedAlphaTrainer``
+    with these coefficients reports, and its validation statistics are computed with its
+    weights loaded into ``world_model``.
+
+    :meth:`train_epoch` returns every member's statistics under
+    ``"<member>/<statistic>"`` (``"alpha=0.1/val_meta"``; :meth:`split_stats` splits them
+    back), plus ``epoch`` and ``val_meta``, the smallest member ``val_meta``. A CSV
+    logger of :func:`~torchrl_bv.trainers.fit` thus writes one folder per member,
+    ``scalars/alpha=0.1/*.csv``.
+
+    A member whose training loss becomes NaN/inf stops reporting from that epoch on
+    (:attr:`failed` records the epoch) and keeps the weights of the epoch before
+    (:meth:`load_member`); the other members go on. Only when every member has failed is
+    :class:`~torchrl_bv.trainers.TrainingError` raised.
+
+    Args:
+        loss_module: a loss that declares the coefficients (``loss_module.coefficients``,
+            e.g. ``alpha`` of IDMO/SPMO, ``q`` of CVaR); its other coefficients are shared
+            by every member.
+        coefficients: coefficient name -> list of values; the members are every
+            combination (:func:`population_members`).
+        meta_objective: optional callable ``(world_model, data) -> float`` reported as each
+            member's ``val_meta``.
+
+    Keyword Args:
+        lr, batch_size, optimizer_kwargs, seed, drop_last, val_statistics,
+        val_objectives: as for :class:`~torchrl_bv.trainers.FixedAlphaTrainer`.
+        optimizer_class: an element-wise optimiser (it steps the members as one stacked
+            learner): :class:`~torchrl_bv.optim.TAdam` (default) or one of the torch
+            optimisers of :data:`torchrl_bv.optim.stacked.ELEMENTWISE`.
+        vectorize: ``"auto"`` (default), ``"batched"`` or ``"vmap"``, as for the twins.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_bv.modules import GaussianWorldModel
+        >>> from torchrl_bv.objectives import SPMOLoss
+        >>> from torchrl_bv.trainers import PopulationTrainer
+        >>> def transitions(n):
+        ...     obs = torch.randn(n, 2)
+        ...     return TensorDict(observation=obs, action=torch.zeros(n, 1),
+        ...                       next=TensorDict(observation=obs * 0.5, batch_size=[n]),
+        ...                       batch_size=[n])
+        >>> train = transitions(128)
+        >>> model = GaussianWorldModel(2, 1, hidden_sizes=(8,)).fit_normalizer(train)
+        >>> population = PopulationTrainer(SPMOLoss(model), {"alpha": [0.0, 0.5, 1.0]}, lr=1e-3)
+        >>> population.member_names
+        ['alpha=0', 'alpha=0.5', 'alpha=1']
+        >>> stats = population.split_stats(population.train_epoch(train, transitions(32)))
+        >>> stats["alpha=0.5"]["alpha_mean"], stats["alpha=0.5"]["epoch"]
+        (0.5, 0.0)
+    """
+
+    def __init__(
+        self,
+        loss_module: LossModule,
+        coefficients: Mapping[str, Sequence[float]],
+        meta_objective: Callable[[nn.Module, TensorDictBase], float] | None = None,
+        *,
+        lr: float = 1e-4,
+        batch_size: int = 64,
+        optimizer_class: type[torch.optim.Optimizer] = TAdam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        seed: int = 0,
+        drop_last: bool = False,
+        val_statistics: bool = True,
+        val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
+        vectorize: str = "auto",
+    ) -> None:
+        super().__init__(
+            loss_module,
+            meta_objective,
+            batch_size=batch_size,
+            lr=lr,
+            optimizer_kwargs=optimizer_kwargs,
+            seed=seed,
+            drop_last=drop_last,
+            val_statistics=val_statistics,
+            val_objectives=val_objectives,
+        )
+        # meta sits on trainers; the stacked learners live with the twins (imported here).
+        from torchrl_bv.meta._twins import make_twins
+
+        self.members = population_members(loss_module, coefficients)
+        self.member_names = [member_name(m) for m in self.members]
+        self.names = list(self.members[0])
+        self.optimizer_class = check_optimizer_class(optimizer_class, stacked=True)
+        self.learners = make_twins(
+            self.world_model, loss_module, self.names, vectorize, len(self.members)
+        )
+        self.vectorize = type(self.learners).__name__
+        self.optimizer = make_optimizer(
+            self.optimizer_class,
+            self.learners.param_groups(),
+            lr=self.lr,
+            kwargs=self.optimizer_kwargs,
+            stacked=True,
+        )
+        dtype = {name: getattr(loss_module, name).dtype for name in self.names}
+        device = self.learners.parameters()[0].device
+        # [T, n]: each member's values, in the dtype of the loss's buffers (what a
+        # separate run of the loss built with that value holds).
+        self.hyperparameters = torch.stack(
+            [
+                torch.stack([torch.tensor(m[n], dtype=dtype[n]) for n in self.names])
+                for m in self.members
+            ]
+        ).to(device)
+        self._prepared = self.learners.prepare(self.hyperparameters)
+        # Per column ([T M], learner-major) for the metrics on the stacked samples.
+        columns = sum(sub.num_columns for sub in self.world_model.submodels())
+        self._column_values = {
+            name: self.hyperparameters[:, i, None].expand(-1, columns).reshape(-1)
+            for i, name in enumerate(self.names)
+        }
+        #: Member name -> the epoch in which its training loss became NaN/inf.
+        self.failed: dict[str, int] = {}
+        self._failed_params: dict[str, dict[str, torch.Tensor]] = {}
+
+    # ------------------------------------------------------------ contract
+    @property
+    def num_members(self) -> int:
+        """``T``, the number of members."""
+        return len(self.members)
+
+    @property
+    def hyperparameter_names(self) -> list[str]:
+        """``[]``: each member reports its coefficients under its own name."""
+        return []
+
+    def _fingerprint_variant(self) -> str:
+        return self.vectorize
+
+    def _fingerprint_policy(self) -> str:
+        return f"population:{digest(self.member_names)}"
+
+    @staticmethod
+    def split_stats(stats: Mapping[str, float]) -> dict[str, dict[str, float]]:
+        """Member name -> its statistics (with ``epoch``), from :meth:`train_epoch`'s dict.
+
+        A member that has failed (:attr:`failed`) is absent from the epochs after.
+        """
+        out: dict[str, dict[str, float]] = {}
+        for key, value in stats.items():
+            member, sep, name = key.rpartition(MEMBER_SEPARATOR)
+            if sep:
+                out.setdefault(member, {})[name] = value
+        for member in out.values():
+            if LOG_KEYS.epoch in stats:
+                member[LOG_KEYS.epoch] = stats[LOG_KEYS.epoch]
+        return out
+
+    # ------------------------------------------------------------ members
+    def member_coefficients(self, index: int) -> dict[str, float]:
+        """Every coefficient member ``index`` trains with (its own and the loss's shared ones).
+
+        Values as the loss's buffers hold them (``float32``: ``alpha=0.1`` is
+        ``0.10000000149011612``), as a separate run reports them; Mean/Worst's implied
+        ``alpha``/``beta`` included.
+        """
+        loss = self.loss_module
+        values = {**loss.fixed_coefficients, **loss.coefficient_values()}
+        for i, name in enumerate(self.names):
+            values[name] = self.hyperparameters[index, i]
+        return {name: float(v) for name, v in values.items()}
+
+    @torch.no_grad()
+    def load_member(self, index: int) -> nn.Module:
+        """Writes member ``index``'s weights into ``world_model`` and returns it.
+
+        A failed member's are those of the epoch before its training loss became NaN/inf.
+        """
+        saved = self._failed_params.get(self.member_names[index])
+        if saved is None:
+            self.learners.load_into_model(index)
+        else:
+            params = dict(self.world_model.named_parameters())
+            for name, value in saved.items():
+                params[name].copy_(value)
+        return self.world_model
+
+    # ----------------------------------------------------------------- epoch
+    def _train_epoch(
+        self, train_data: TensorDictBase, val_data: TensorDictBase | None
+    ) -> dict[str, float]:
+        learners, loss = self.learners, self.loss_module
+        learners.refresh_normalizers()
+        live = [i for i, name in enumerate(self.member_names) if name not in self.failed]
+        # The weights each member starts the epoch with: kept by a member that fails in it.
+        start = {name: value.detach().clone() for name, value in learners.canonical().items()}
+        mean_sum = worst_sum = None
+        branch = []
+        batches = self.epoch_batches(train_data)
+        for batch in batches:
+            objective, mean, worst, nll, mask = learners.step_nll(batch, self._prepared)
+            objective.backward()
+            self.optimizer.step()
+            self.optimizer.zero_grad()
+            on_mean = loss.column_mean_branch(nll, mask, **self._column_values)
+            if on_mean is not None:
+                branch.append(on_mean.view(self.num_members, -1).mean(-1))
+            mean_sum = mean if mean_sum is None else mean_sum + mean
+            worst_sum = worst if worst_sum is None else worst_sum + worst
+        # A NaN/inf NLL of a valid sample in any batch makes the sum non-finite (checked
+        # once per epoch, as for a single model), member by member.
+        finite = torch.isfinite(mean_sum).all(-1).tolist()
+        for i in live:
+            if not finite[i]:
+                name = self.member_names[i]
+                self.failed[name] = self.epoch
+                self._failed_params[name] = {n: v[i].clone() for n, v in start.items()}
+        live = [i for i in live if finite[i]]
+        if not live:
+            raise TrainingError(
+                f"epoch {self.epoch}: the training loss of every member became NaN/inf; lower "
+                "lr or check the data for NaN/inf"
+            )
+        branches = torch.stack(branch, 1) if branch else None  # [T, batches]
+        stats: dict[str, float] = {}
+        for i in live:
+            member = self._member_stats(i, mean_sum, worst_sum, len(batches), branches, val_data)
+            prefix = self.member_names[i] + MEMBER_SEPARATOR
+            stats.update({prefix + key: value for key, value in member.items()})
+        metas = [stats[n + MEMBER_SEPARATOR + LOG_KEYS.val_meta] for n in self._live_names(live)]
+        finite_metas = [m for m in metas if not math.isnan(m)]
+        stats[LOG_KEYS.val_meta] = min(finite_metas) if finite_metas else math.nan
+        self.load_member(0)
+        return stats
+
+    def _live_names(self, live: list[int]) -> list[str]:
+        return [self.member_names[i] for i in live]
+
+    def _member_stats(
+        self,
+        index: int,
+        mean_sum: torch.Tensor,
+        worst_sum: torch.Tensor,
+        num_batches: int,
+        branches: torch.Tensor | None,
+        val_data: TensorDictBase | None,
+    ) -> dict[str, float]:
+        """Member ``index``'s statistics, as :class:`FixedAlphaTrainer` computes them."""
+        values = self.member_coefficients(index)
+        stats = {
+            LOG_KEYS.mean("alpha"): values.get("alpha", math.nan),
+            LOG_KEYS.train_nll_mean: float(mean_sum[index].mean() / num_batches),
+            LOG_KEYS.train_nll_worst: float(worst_sum[index].mean() / num_batches),
+        }
+        self.learners.load_into_model(index)
+        stats[LOG_KEYS.val_meta] = self._meta(val_data)
+        for name in self.loss_module.coefficients:
+            if name != "alpha":
+                stats[LOG_KEYS.mean(name)] = values[name]
+        if branches is not None:
+            stats[LOG_KEYS.train_mean_branch] = float(branches[index].mean())
+        stats.update(self._validation_statistics(val_data))
+        return stats
+
+    # ------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Members, optimiser, failures, RNG and epoch (``torch.load(weights_only=True)``-safe).
+
+        ``world_model`` (:data:`~torchrl_bv.trainers.WORLD_MODEL_STATE`) holds the first
+        member; ``member_params`` all of them (``[T, ...]`` per parameter).
+        """
+        state = self._base_state()
+        state.update(
+            members=list(self.member_names),
+            member_params={n: v.detach().clone() for n, v in self.learners.canonical().items()},
+            optimizer=self.optimizer.state_dict(),
+            failed=dict(self.failed),
+            failed_params={n: dict(p) for n, p in self._failed_params.items()},
+        )
+        return state
+
+    def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
+        """Restores a :meth:`state_dict` in place (the same members, in the same order)."""
+        if list(state_dict["members"]) != self.member_names:
+            raise ValueError(
+                f"the state holds the members {list(state_dict['members'])}, this population "
+                f"{self.member_names}"
+            )
+        self.learners.load_canonical(state_dict["member_params"])
+        self.optimizer.load_state_dict(state_dict["optimizer"])
+        self.failed = {str(k): int(v) for k, v in state_dict["failed"].items()}
+        self._failed_params = {str(k): dict(v) for k, v in state_dict["failed_params"].items()}
+        self._load_base_state(state_dict)
