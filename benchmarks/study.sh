@@ -5,7 +5,9 @@
 #   bash benchmarks/study.sh OUT_DIR [PART ...]   # PART: ll pp lr optuna (default: all four)
 #
 # JOBS (default 2, one per core of a 2-core machine) runs go at once; SEEDS/GRID_SEEDS set
-# how many seeds the w-grids and the other conditions get.
+# how many seeds the w-grids and the other conditions get. The alpha grids (ll_grid, pp_grid)
+# run as populations: one job per seed trains every alpha as one stacked model
+# (population.alpha=[...], see docs/usage.md), writing one run directory per alpha.
 set -euo pipefail
 OUT=${1:?usage: study.sh OUT_DIR [ll pp lr optuna]}
 shift
@@ -37,7 +39,7 @@ for part in $PARTS; do
   pp)
     sweep pp_weighted study=predator_prey_weighted "${PP[@]}" 'meta_objective.w=0,0.5,1' \
       "seed=range($W_SEEDS)"
-    sweep pp_grid study=predator_prey_alpha_grid "${PP[@]}" 'loss.alpha=0,0.25,0.5,0.75,1' \
+    sweep pp_grid study=predator_prey_alpha_grid "${PP[@]}" 'population.alpha=[0,0.25,0.5,0.75,1]' \
       "seed=range($SEEDS)"
     sweep pp_open_loop study=predator_prey_open_loop "${PP[@]}" "seed=range($SEEDS)"
     sweep pp_frozen study=predator_prey_weighted recipe=predator_prey/spmo_mo "${PP[@]}" \

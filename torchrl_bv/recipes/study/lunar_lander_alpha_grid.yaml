@@ -1,6 +1,6 @@
 # @package _global_
 # Grid-search baseline, lunar_lander: SPMO with a fixed alpha from 0 to 1 in steps of 0.1, 10 seeds
-# (110 runs). Each run is trained once and scored under every meta-objective of the reference
+# (110 runs, trained as 10 populations of 11 members). Each run is trained once and scored under every meta-objective of the reference
 # study: val_meta is eq. 17 at w = 0.5, and val_objectives logs eq. 17 at w = 0 and w = 1
 # (eq. 17 is linear in w, so the two give every w exactly) and the open-loop NLL at H = 1, 10.
 # `torchrl-bv report` groups these runs by alpha and draws them against the meta-optimised alpha.
@@ -25,5 +25,7 @@ hydra:
   sweeper:
     params:
       recipe: lunar_lander/spmo  # fixed-alpha SPMO
-      loss.alpha: 0.0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0  # the grid of alpha
+      # the grid of alpha: one population per seed, its 11 members trained as one stacked
+      # model (one run directory per member, alpha=0.0/ ... alpha=1.0/, below the job's)
+      population.alpha: "[0.0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0]"
       seed: range(10)     # 10 seeds per alpha

@@ -1,0 +1,108 @@
+"""One epoch of a population of T fixed-alpha learners vs one epoch of a single model.
+
+The grid-search baseline trains one SPMO model per alpha; ``PopulationTrainer`` trains T of
+them as one stacked model. Both train on the same transitions (LunarLander-sized: 8-D
+observation, 2-D action, the reference 3 x 100 ReLU model, mini-batches of 64, t-Adam),
+and each epoch includes what a run's epoch does: the weighted meta-objective (``val_meta``)
+and the validation statistics of every member (T evaluations of the validation split).
+
+Epochs of the single model and of each population size are interleaved (one epoch of
+each, ``--repeats`` times, the order rotated each round) and the printed numbers are
+**ratios** of epoch times (median, and minimum: on a shared machine the minimum is the
+less disturbed estimate) to the single model's, plus the ratio per member (T separate runs
+cost T). Target: the 11-member population's epoch <= 3.5 x one single-model epoch.
+
+The default run (``--train 8000 --val 2400 --repeats 5``) takes about a minute on
+one CPU core; ``--device cuda`` runs everything on a GPU.
+
+Run: ``python benchmarks/bench_population.py [--sizes 2 5 11 21] [--repeats 5]
+[--train 8000] [--val 2400] [--device cpu|cuda] [--threads 1]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_bv.meta import WeightedMeanWorst
+from torchrl_bv.modules import GaussianWorldModel
+from torchrl_bv.objectives import SPMOLoss
+from torchrl_bv.trainers import FixedAlphaTrainer, PopulationTrainer
+
+OBS, ACT, HIDDEN, BATCH, LR = 8, 2, 100, 64, 1e-4
+
+
+def make_data(n: int, seed: int) -> TensorDict:
+    """Transitions of smooth nonlinear dynamics (the cost does not depend on the data)."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, OBS, generator=g)
+    act = torch.rand(n, ACT, generator=g) * 2 - 1
+    nxt = obs + 0.05 * torch.tanh(obs.roll(1, -1)) + 0.02 * torch.randn(n, OBS, generator=g)
+    nxt[:, :2] += 0.05 * act
+    return TensorDict(
+        observation=obs,
+        action=act,
+        next=TensorDict(observation=nxt, batch_size=[n]),
+        batch_size=[n],
+    )
+
+
+def make_trainer(size: int, train: TensorDict, device: torch.device):
+    torch.manual_seed(0)
+    model = GaussianWorldModel(OBS, ACT, hidden_sizes=(HIDDEN,) * 3).fit_normalizer(train)
+    model.to(device)
+    meta = WeightedMeanWorst(0.5)
+    if size == 0:
+        loss = SPMOLoss(model, alpha=0.5).to(device)
+        return FixedAlphaTrainer(loss, meta, lr=LR, batch_size=BATCH)
+    alphas = [i / max(size - 1, 1) for i in range(size)]
+    loss = SPMOLoss(model).to(device)
+    return PopulationTrainer(loss, {"alpha": alphas}, meta, lr=LR, batch_size=BATCH)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[2, 5, 11, 21])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--train", type=int, default=8000, help="training transitions")
+    parser.add_argument("--val", type=int, default=2400, help="validation transitions")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1)
+    ns = parser.parse_args()
+    torch.set_num_threads(ns.threads)
+    device = torch.device(ns.device)
+    train, val = make_data(ns.train, 0).to(device), make_data(ns.val, 1).to(device)
+    configs = [0, *ns.sizes]  # 0: the single model
+    trainers = {size: make_trainer(size, train, device) for size in configs}
+    for trainer in trainers.values():  # warm-up epoch (allocations, first kernels)
+        trainer.train_epoch(train, val)
+    times: dict[int, list[float]] = {size: [] for size in configs}
+    for repeat in range(ns.repeats):
+        order = configs[repeat % len(configs) :] + configs[: repeat % len(configs)]
+        for size in order:
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            start = time.perf_counter()
+            trainers[size].train_epoch(train, val)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times[size].append(time.perf_counter() - start)
+    single_med, single_min = statistics.median(times[0]), min(times[0])
+    print(
+        f"{ns.train} training / {ns.val} validation transitions, batch {BATCH}, "
+        f"3x{HIDDEN} model, {device}, {ns.threads} thread(s), {ns.repeats} interleaved epochs"
+    )
+    print("T  | epoch / single epoch (median, min) | per member (median) | target")
+    for size in ns.sizes:
+        med = statistics.median(times[size]) / single_med
+        low = min(times[size]) / single_min
+        target = " <= 3.5" if size == 11 else ""
+        print(f"{size:<3}| {med:6.2f} x, {low:6.2f} x{'':18}| {med / size:6.3f} x{'':12}|{target}")
+
+
+if __name__ == "__main__":
+    main()
