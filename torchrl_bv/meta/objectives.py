@@ -33,6 +33,7 @@ from torch import nn
 from torchrl_bv._checks import is_int, is_real
 from torchrl_bv.objectives import functional as F
 from torchrl_bv.objectives.common import valid_mask
+from torchrl_bv.trainers.protocol import announce_round, objective_stats  # noqa: F401  (re-exported)
 
 __all__ = [
     "SHIFTS",
@@ -97,40 +98,6 @@ class ColumnMetaObjective(MetaObjective, Protocol):
     def column_values(self, world_model: nn.Module, data: TensorDictBase) -> torch.Tensor:
         """Per-column values ``[M]`` of ``world_model`` on ``data`` (lower is better)."""
         ...
-
-
-def announce_round(objective: object, index: int) -> None:
-    """Calls ``objective.begin_round(index)`` if the objective has that method.
-
-    Examples:
-        >>> class Seen:
-        ...     def begin_round(self, index):
-        ...         self.index = index
-        >>> objective = Seen()
-        >>> announce_round(objective, 3)
-        >>> objective.index
-        3
-        >>> announce_round(lambda model, data: 0.0, 3)  # no such method: nothing happens
-    """
-    hook = getattr(objective, "begin_round", None)
-    if callable(hook):
-        hook(index)
-
-
-def objective_stats(objective: object) -> dict[str, float]:
-    """``objective.stats()`` as floats, or ``{}`` if the objective has no such method.
-
-    Examples:
-        >>> class Costly:
-        ...     def stats(self):
-        ...         return {"meta_env_steps": 50}
-        >>> objective_stats(Costly()), objective_stats(None)
-        ({'meta_env_steps': 50.0}, {})
-    """
-    hook = getattr(objective, "stats", None)
-    if not callable(hook):
-        return {}
-    return {str(name): float(value) for name, value in hook().items()}
 
 
 def _check_batch_size(batch_size: int) -> int:

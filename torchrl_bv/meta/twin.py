@@ -13,12 +13,12 @@ from torchrl.objectives import LossModule
 
 from torchrl_bv.meta._twins import check_policy_ranges, coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
-from torchrl_bv.meta.objectives import announce_round, objective_stats
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 from torchrl_bv.trainers.base import EpochTrainerBase, _non_negative_float, _positive_int
+from torchrl_bv.trainers.protocol import announce_round, objective_stats
 
 __all__ = ["TwinMetaOptimizer"]
 

@@ -11,12 +11,12 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
-from torchrl_bv.meta.objectives import announce_round, objective_stats
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 from torchrl_bv.trainers.base import EpochTrainerBase, column_stats, learner_groups
 from torchrl_bv.trainers.errors import TrainingError
+from torchrl_bv.trainers.protocol import announce_round, objective_stats
 
 __all__ = ["FixedAlphaTrainer"]
 

@@ -15,7 +15,13 @@ from typing import Any, Protocol, runtime_checkable
 from tensordict import TensorDictBase
 from torch import nn
 
-__all__ = ["WORLD_MODEL_STATE", "EpochTrainer", "check_trainer"]
+__all__ = [
+    "WORLD_MODEL_STATE",
+    "EpochTrainer",
+    "announce_round",
+    "check_trainer",
+    "objective_stats",
+]
 
 # The entry of EpochTrainer.state_dict() that holds world_model.state_dict(); a checkpoint
 # of fit stores the trainer's state under "trainer", so the trained model of a run is
@@ -106,3 +112,37 @@ def check_trainer(trainer: Any, name: str = "trainer") -> EpochTrainer:
                 f"{type(trainer).__name__} lacks {member}"
             )
     return trainer
+
+
+def announce_round(objective: object, index: int) -> None:
+    """Calls ``objective.begin_round(index)`` if the objective has that method.
+
+    Examples:
+        >>> class Seen:
+        ...     def begin_round(self, index):
+        ...         self.index = index
+        >>> objective = Seen()
+        >>> announce_round(objective, 3)
+        >>> objective.index
+        3
+        >>> announce_round(lambda model, data: 0.0, 3)  # no such method: nothing happens
+    """
+    hook = getattr(objective, "begin_round", None)
+    if callable(hook):
+        hook(index)
+
+
+def objective_stats(objective: object) -> dict[str, float]:
+    """``objective.stats()`` as floats, or ``{}`` if the objective has no such method.
+
+    Examples:
+        >>> class Costly:
+        ...     def stats(self):
+        ...         return {"meta_env_steps": 50}
+        >>> objective_stats(Costly()), objective_stats(None)
+        ({'meta_env_steps': 50.0}, {})
+    """
+    hook = getattr(objective, "stats", None)
+    if not callable(hook):
+        return {}
+    return {str(name): float(value) for name, value in hook().items()}
