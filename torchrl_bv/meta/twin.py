@@ -245,7 +245,13 @@ class TwinMetaOptimizer(EpochTrainerBase):
                 "names": list(policy.names),
                 "low": policy.low.tolist(),
                 "high": policy.high.tolist(),
-                "shapes": [(n, tuple(t.shape)) for n, t in policy.state_dict().items()],
+                # the network's layout; the ΔL scale (delta_scale, added later) is the step's
+                # bookkeeping, set again by the next round when an older checkpoint resumes
+                "shapes": [
+                    (n, tuple(t.shape))
+                    for n, t in policy.state_dict().items()
+                    if n != "delta_scale"
+                ],
             }
         )
 
