@@ -41,8 +41,6 @@ __all__ = [
 
 RAY_SCHEMA_MATCHING = r"\s*'hydra/launcher/ray' is validated against ConfigStore schema"
 
-# ``Optional``/``Any`` from typing (not ``X | None``): OmegaConf reads these annotations at
-# runtime and does not understand PEP 604 unions on Python 3.10.
 
 
 @dataclass
