@@ -15,13 +15,10 @@ Examples:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
 
 from hydra.core.config_store import ConfigStore
 
 __all__ = ["EvaluateRunConfig", "PlannerConfig", "register_evaluate_schema"]
-
-# ``Optional`` from typing (not ``X | None``): OmegaConf reads the annotations at runtime.
 
 
 @dataclass
@@ -42,11 +39,11 @@ class PlannerConfig:
 class EvaluateRunConfig:
     """The whole configuration of ``torchrl-bv evaluate``."""
 
-    dir: Optional[str] = None  # noqa: UP045 (OmegaConf reads the annotation)
+    dir: str | None = None
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     episodes: int = 20
     seed: int = 1000
-    max_steps: Optional[int] = None  # noqa: UP045
+    max_steps: int | None = None
     sample: bool = False
     horizons: list[int] = field(default_factory=lambda: [1, 10])
     yardsticks: list[str] = field(default_factory=list)

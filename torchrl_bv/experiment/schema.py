@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 
@@ -40,7 +40,6 @@ __all__ = [
 ]
 
 RAY_SCHEMA_MATCHING = r"\s*'hydra/launcher/ray' is validated against ConfigStore schema"
-
 
 
 @dataclass
@@ -84,7 +83,7 @@ class MetaConfig:
     entropy_coef: float = 0.0
     warmup_epochs: int = 0
     num_samples: int = 1
-    meta_every: Optional[int] = None  # noqa: UP045 (OmegaConf reads the annotation)
+    meta_every: int | None = None
     per_agent: bool = False
 
 
