@@ -15,8 +15,14 @@ plus the median CPU time (this process) per real step and its ratio. The model i
 reference 3 x 100 MLP (untrained: the cost does not depend on the weights); ``--hidden 16``
 times a tiny one.
 
+``--compile`` plans with a compiled imagined step as well (``MPCPolicy(..., compile=True)``:
+model, termination and reward of every imagined step one ``torch.compile``'d graph), in
+the same interleaved repeats, and prints compiled / eager per P (target at P = 1: <= 0.5)
+and the compile time (the warm-up). ``--device cuda`` plans on the GPU.
+
 Run: ``python benchmarks/bench_planning_particles.py [--particles 1 5 10] [--states 8]
-[--repeats 3] [--hidden 100 100 100] [--risk-q 0.2] [--threads 1]``
+[--repeats 3] [--hidden 100 100 100] [--risk-q 0.2] [--threads 1] [--compile]
+[--device cpu]``
 """
 
 from __future__ import annotations
@@ -60,47 +66,72 @@ def main() -> None:
     parser.add_argument("--hidden", type=int, nargs="+", default=[100, 100, 100])
     parser.add_argument("--risk-q", type=float, default=0.2)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--compile", action="store_true", help="also plan compiled")
+    parser.add_argument("--device", default="cpu")
     ns = parser.parse_args()
     torch.set_num_threads(ns.threads)
     torch.manual_seed(0)
     states = real_states(ns.states, seed=0)
-    model = GaussianWorldModel(8, 2, hidden_sizes=tuple(ns.hidden)).eval()
+    device = torch.device(ns.device)
+    model = GaussianWorldModel(8, 2, hidden_sizes=tuple(ns.hidden)).eval().to(device)
     dream = ModelEnv(model, LunarLanderReward(), LunarLanderTermination(), action_bounds=(-1, 1))
+    variants = [False, True] if ns.compile else [False]
+    keys = [(p, c) for c in variants for p in ns.particles]
     policies = {
-        p: MPCPolicy(make_planner(dream, "cem", **CEM, particles=p, risk_q=ns.risk_q))
-        for p in ns.particles
+        (p, c): MPCPolicy(make_planner(dream.with_particles(p, ns.risk_q), "cem", **CEM), compile=c)
+        for p, c in keys
     }
-    for policy in policies.values():  # warm-up
+    for key, policy in policies.items():  # warm-up (and the compilation)
+        start = time.perf_counter()
         policy(states[0].clone())
-    wall: dict[int, list[float]] = {p: [] for p in ns.particles}
-    cpu: dict[int, list[float]] = {p: [] for p in ns.particles}
+        if key[1]:
+            step = policy.env._compiled_step
+            print(
+                f"P={key[0]} compiled: first plan {time.perf_counter() - start:.1f} s, "
+                f"failed: {step.failed}"
+            )
+    wall: dict[tuple, list[float]] = {k: [] for k in keys}
+    cpu: dict[tuple, list[float]] = {k: [] for k in keys}
     for repeat in range(ns.repeats):
-        order = ns.particles if repeat % 2 == 0 else ns.particles[::-1]
-        for p in order:
-            policy = policies[p]
+        for key in keys if repeat % 2 == 0 else keys[::-1]:
+            policy = policies[key]
             for state in states:
                 policy.reset_timing()
                 policy(state.clone())
-                wall[p].append(policy.planning_seconds)
-                cpu[p].append(policy.planning_cpu_seconds)
-    base = ns.particles[0]
-    med = {p: statistics.median(v) for p, v in wall.items()}
-    cpu_med = {p: statistics.median(v) for p, v in cpu.items()}
-    low = {p: min(v) for p, v in wall.items()}
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                wall[key].append(policy.planning_seconds)
+                cpu[key].append(policy.planning_cpu_seconds)
+    base = (ns.particles[0], False)
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    cpu_med = {k: statistics.median(v) for k, v in cpu.items()}
+    low = {k: min(v) for k, v in wall.items()}
     print(
         f"CEM {CEM}, risk_q={ns.risk_q}, model hidden {tuple(ns.hidden)}, "
-        f"{ns.states} LunarLander states x {ns.repeats} repeats, {ns.threads} thread(s)"
+        f"{ns.states} LunarLander states x {ns.repeats} repeats, {ns.threads} thread(s), "
+        f"device {device}"
     )
     print(
-        f"{'P':>4} {'batch':>6} {'median ms':>10} {'ratio':>6} {'min ms':>8} {'ratio':>6} "
+        f"{'P':>4} {'':>8} {'batch':>6} {'median ms':>10} {'ratio':>6} {'min ms':>8} {'ratio':>6} "
         f"{'cpu ms':>8} {'ratio':>6}"
     )
-    for p in ns.particles:
+    for key in keys:
+        p, c = key
         print(
-            f"{p:>4} {CEM['population'] * p:>6} {1e3 * med[p]:>10.1f} {med[p] / med[base]:>6.2f} "
-            f"{1e3 * low[p]:>8.1f} {low[p] / low[base]:>6.2f} "
-            f"{1e3 * cpu_med[p]:>8.1f} {cpu_med[p] / cpu_med[base]:>6.2f}"
+            f"{p:>4} {'compiled' if c else 'eager':>8} {CEM['population'] * p:>6} "
+            f"{1e3 * med[key]:>10.1f} {med[key] / med[base]:>6.2f} "
+            f"{1e3 * low[key]:>8.1f} {low[key] / low[base]:>6.2f} "
+            f"{1e3 * cpu_med[key]:>8.1f} {cpu_med[key] / cpu_med[base]:>6.2f}"
         )
+    if ns.compile:
+        for p in ns.particles:
+            eager, compiled = (p, False), (p, True)
+            print(
+                f"P={p}: compiled / eager per real step: median wall "
+                f"{med[compiled] / med[eager]:.2f}, min wall {low[compiled] / low[eager]:.2f}, "
+                f"median CPU {cpu_med[compiled] / cpu_med[eager]:.2f}"
+                + (" (target <= 0.5)" if p == 1 else "")
+            )
 
 
 if __name__ == "__main__":

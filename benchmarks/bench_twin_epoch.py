@@ -21,8 +21,14 @@ epoch times are printed (target: <= 1.25); on a shared machine the minimum is th
 disturbed estimate. ``--vectorize vmap`` measures the generic torch.vmap twins
 instead of the default (agent-batched twins).
 
+``--compile`` adds the same two trainers with ``compile=True`` (every mini-batch's step one
+``torch.compile``'d graph, compiled in the warm-up epoch, whose time is printed), interleaved
+with the eager ones, and prints twin / single of the compiled trainers (targets: <= 1.25
+LunarLander, <= 1.35 MPE) and compiled / eager of each (target: single <= 0.7).
+``--device cuda`` runs everything on the GPU.
+
 Run: ``python benchmarks/bench_twin_epoch.py [--model single|multi|both] [--repeats 3]
-[--meta weighted|openloop]``
+[--meta weighted|openloop] [--compile] [--device cpu]``
 """
 
 from __future__ import annotations
@@ -127,15 +133,31 @@ def run(kind: str, args: argparse.Namespace) -> None:
     def model() -> GaussianWorldModel | MultiGroupWorldModel:
         return make_model(kind).to(device).fit_normalizer(train)
 
-    trainers = {
-        "single": FixedAlphaTrainer(IDMOLoss(model(), alpha=0.5), meta, lr=LR, batch_size=BATCH),
-        "twin": TwinMetaOptimizer(
-            IDMOLoss(model()), meta, lr=LR, batch_size=BATCH, vectorize=args.vectorize
-        ),
-    }
+    def single(compile: bool) -> FixedAlphaTrainer:  # noqa: A002
+        loss = IDMOLoss(model(), alpha=0.5).to(device)
+        return FixedAlphaTrainer(loss, meta, lr=LR, batch_size=BATCH, compile=compile)
+
+    def twin(compile: bool) -> TwinMetaOptimizer:  # noqa: A002
+        loss = IDMOLoss(model()).to(device)
+        return TwinMetaOptimizer(
+            loss, meta, lr=LR, batch_size=BATCH, vectorize=args.vectorize, compile=compile
+        )
+
+    trainers = {"single": single(False), "twin": twin(False)}
+    if args.compile:
+        trainers.update({"single-c": single(True), "twin-c": twin(True)})
     small = train[: 4 * BATCH]  # warm-up: allocator, autograd, optimiser state, windows
-    for trainer in trainers.values():
+    for name, trainer in trainers.items():  # and the compilation
+        start = time.perf_counter()
         trainer.train_epoch(small, val)
+        step = getattr(trainer, "_compiled_step", None)
+        if step is not None:
+            if step.failed:
+                raise SystemExit(f"{name}: {step.failed}")
+            print(
+                f"{name}: warm-up epoch {time.perf_counter() - start:.1f} s "
+                f"(compilation {step.compiled.compile_seconds:.1f} s)"
+            )
 
     wall = {name: [] for name in trainers}
     cpu = {name: [] for name in trainers}
@@ -153,7 +175,7 @@ def run(kind: str, args: argparse.Namespace) -> None:
     steps = -(-args.samples // BATCH)
     print(
         f"model={kind}, device={device}, threads={args.threads}, meta={meta!r}, "
-        f"twins={trainers['twin'].vectorize}"
+        f"twins={trainers['twin'].vectorize}, {args.repeats} interleaved repeats"
     )
     for name in names:
         med = statistics.median(wall[name])
@@ -162,13 +184,25 @@ def run(kind: str, args: argparse.Namespace) -> None:
             f"{statistics.median(cpu[name]):.3f} s CPU; wall of each repeat: "
             + ", ".join(f"{v:.3f}" for v in wall[name])
         )
-    for label, times in (("wall", wall), ("CPU", cpu)):
-        ratio = statistics.median(times["twin"]) / statistics.median(times["single"])
-        best = min(times["twin"]) / min(times["single"])
-        print(
-            f"{kind}: ratio twin / single ({label} time): {ratio:.3f} of medians, "
-            f"{best:.3f} of minima (target <= 1.25)"
-        )
+    pairs = [("twin", "single", "twin / single", " (target <= 1.25)")]
+    if args.compile:
+        target = 1.25 if kind == "single" else 1.35
+        pairs += [
+            ("twin-c", "single-c", "compiled twin / compiled single", f" (target <= {target})"),
+            ("single-c", "single", "single compiled / eager", " (target <= 0.7)"),
+            ("twin-c", "twin", "twin compiled / eager", ""),
+        ]
+    for a, b, what, target in pairs:
+        for label, times in (("wall", wall), ("CPU", cpu)):
+            ratio = statistics.median(times[a]) / statistics.median(times[b])
+            best = min(times[a]) / min(times[b])
+            print(
+                f"{kind}: ratio {what} ({label} time): {ratio:.3f} of medians, "
+                f"{best:.3f} of minima{target}"
+            )
+    if args.compile:
+        graphs = {n: t._compiled_step.compiled.graphs for n, t in trainers.items() if "-c" in n}
+        print(f"{kind}: compiled graphs per trainer after all epochs {graphs} (1: no recompile)")
 
 
 def main() -> None:
@@ -181,6 +215,7 @@ def main() -> None:
     parser.add_argument("--meta", choices=["weighted", "openloop"], default="weighted")
     parser.add_argument("--vectorize", choices=["auto", "batched", "vmap"], default="auto")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--compile", action="store_true", help="add compile=True trainers")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for kind in ("single", "multi") if args.model == "both" else (args.model,):

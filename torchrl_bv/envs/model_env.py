@@ -13,6 +13,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
+from torchrl_bv._compile import NOT_COMPILED, LazyCompiled
+
 __all__ = ["ModelEnv", "RewardFn", "TerminationFn", "check_particles", "lower_tail_weights"]
 
 #: ``reward(transition) -> Tensor[*B, 1]``: ``transition`` holds the current observation,
@@ -44,15 +46,17 @@ class _ImaginedStep(TensorDictModuleBase):
         keys = env.tensor_keys
         env.model_calls += 1
         env.model_samples += tensordict.batch_size.numel()
-        transition = env.transition(tensordict)
-        next_obs = transition.get(("next", env.observation_key))
-        shape = (*tensordict.batch_size, 1)
-        # the termination first: it may annotate the transition for the reward
-        if env.termination_fn is None:
-            terminated = torch.zeros(shape, dtype=torch.bool, device=next_obs.device)
-        else:
-            terminated = env.termination_fn(transition).to(torch.bool).reshape(shape)
-        reward = env.reward_fn(transition).to(next_obs.dtype).reshape(shape)
+        compiled = env._compiled_step
+        out = NOT_COMPILED
+        if compiled is not None:  # the same step, through torch.compile
+            out = compiled.compiled_call(
+                tensordict.get(env.observation_key),
+                tensordict.get(keys.action),
+                env._noise(tensordict),
+            )
+        if out is NOT_COMPILED:
+            out = env.imagine(tensordict)
+        next_obs, reward, terminated = out
         tensordict.set(env.observation_key, next_obs)
         tensordict.set(keys.reward, reward)
         tensordict.set(keys.terminated, terminated)
@@ -236,6 +240,7 @@ class ModelEnv(ModelBasedEnvBase):
         self.start_states = start_states
         self.particles = particles
         self.risk_q = float(risk_q)
+        self.__dict__["_compiled_step"] = None  # set by compile()
         self.model_calls = 0  # imagined steps taken (one model call each), for cost accounting
         self.model_samples = 0  # transitions predicted by those calls
         self.world_model = _ImaginedStep(self)
@@ -318,18 +323,24 @@ class ModelEnv(ModelBasedEnvBase):
         return action.argmax(-1) if self.discrete_actions else action
 
     @torch.no_grad()
-    def predict(self, transition: TensorDictBase) -> torch.Tensor:
+    def predict(
+        self, transition: TensorDictBase, noise: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """The next observation: the predicted mean, or a sample (:attr:`samples`).
 
         Uses the model's ``predict(observation, action) -> (loc, scale)`` when it has one
-        (:class:`~torchrl_bv.modules.GaussianWorldModel`), else its ``get_dist``.
+        (:class:`~torchrl_bv.modules.GaussianWorldModel`), else its ``get_dist``. A sample
+        is ``loc + scale * noise``, with ``noise`` drawn by ``torch.randn_like(loc)`` unless
+        given (the compiled step draws it outside the graph, from the same generator).
         """
         group = self._group
         keys = group.tensor_keys
         if hasattr(group, "predict"):
             obs, action = transition.get(keys.observation), transition.get(keys.action)
             loc, scale = group.predict(obs, action)
-            return loc + scale * torch.randn_like(loc) if self.samples else loc
+            if not self.samples:
+                return loc
+            return loc + scale * (torch.randn_like(loc) if noise is None else noise)
         dist = group.get_dist(transition)
         return dist.sample() if self.samples else dist.mean
 
@@ -338,12 +349,14 @@ class ModelEnv(ModelBasedEnvBase):
         """Whether an imagined step samples: ``sample=True``, or more than one particle."""
         return self.sample or self.particles > 1
 
-    def transition(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def transition(
+        self, tensordict: TensorDictBase, noise: torch.Tensor | None = None
+    ) -> TensorDictBase:
         """The imagined transition from ``tensordict`` (observation and ``"action"``).
 
         Returns a TensorDict in the dataset layout, as the reward and termination read it:
         the observation, the model's action (an index for discrete actions) and the
-        predicted ``("next", observation)``.
+        predicted ``("next", observation)`` (``noise``: see :meth:`predict`).
         """
         obs_key = self.observation_key
         transition = TensorDict(
@@ -354,8 +367,81 @@ class ModelEnv(ModelBasedEnvBase):
             batch_size=tensordict.batch_size,
             device=tensordict.device,
         )
-        transition.set(("next", obs_key), self.predict(transition))
+        transition.set(("next", obs_key), self.predict(transition, noise))
         return transition
+
+    def imagine(
+        self, tensordict: TensorDictBase, noise: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One imagined step: ``(next observation, reward [*B, 1], terminated [*B, 1])``.
+
+        The model's prediction (:meth:`transition`), then the termination and the reward of
+        the transition; ``tensordict`` holds the observation and ``"action"``.
+        """
+        transition = self.transition(tensordict, noise)
+        next_obs = transition.get(("next", self.observation_key))
+        shape = (*tensordict.batch_size, 1)
+        # the termination first: it may annotate the transition for the reward
+        if self.termination_fn is None:
+            terminated = torch.zeros(shape, dtype=torch.bool, device=next_obs.device)
+        else:
+            terminated = self.termination_fn(transition).to(torch.bool).reshape(shape)
+        reward = self.reward_fn(transition).to(next_obs.dtype).reshape(shape)
+        return next_obs, reward, terminated
+
+    # ----------------------------------------------------------- compiling
+    def compile(self, *, fullgraph: bool = False, **kwargs: object) -> ModelEnv:  # noqa: D417
+        """Runs every imagined step (model, termination, reward) through :func:`torch.compile`.
+
+        What ``ModelEnv(..., compile=True)`` calls (torchrl's ``compile=`` constructor
+        option; a dict passes these keyword arguments). Unlike torchrl's
+        ``EnvBase.compile``, which compiles the whole of ``step_and_maybe_reset``, this
+        compiles :meth:`imagine` on plain tensors, once per batch shape (the planners keep
+        theirs), at the first step; the rest of torchrl's rollout stays eager. A sample's
+        noise is drawn outside the graph with ``torch.randn_like`` (the eager draws), for
+        a model with ``predict``. Compiled steps equal eager ones within float32 rounding
+        (``tests/test_compile.py``), not bitwise. If compilation fails, one line is logged
+        and the steps run eagerly. Returns ``self``; :meth:`eager` undoes it.
+
+        Keyword Args:
+            fullgraph (bool): refuse graph breaks in the reward or termination (a break
+                is then a failure, and the step runs eagerly). Defaults to ``False``.
+        """
+        if kwargs.pop("warmup", None) is not None or kwargs:
+            unknown = sorted(kwargs) or ["warmup"]
+            raise ValueError(f"compile: ModelEnv accepts only fullgraph, got {unknown}.")
+        self.__dict__["_compiled_step"] = LazyCompiled(
+            self._imagine_tensors, "the imagined step", fullgraph=fullgraph
+        )
+        return self
+
+    def eager(self) -> ModelEnv:
+        """Imagined steps run eagerly again (undoes :meth:`compile`); returns ``self``."""
+        self.__dict__["_compiled_step"] = None
+        return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether imagined steps run through :func:`torch.compile` (:meth:`compile`)."""
+        return self._compiled_step is not None
+
+    def _imagine_tensors(
+        self, observation: torch.Tensor, action: torch.Tensor, noise: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`imagine` on plain tensors (what :meth:`compile` compiles)."""
+        batch = observation.shape[: observation.dim() - len(self.observation_shape)]
+        tensordict = TensorDict(
+            {self.observation_key: observation, self._tensor_keys.action: action},
+            batch_size=batch,
+        )
+        return self.imagine(tensordict, noise)
+
+    def _noise(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The standard normal draws of a sampled step (``None`` if it does not sample)."""
+        if not self.samples or not hasattr(self._group, "predict"):
+            return None
+        obs = tensordict.get(self.observation_key)
+        return torch.randn(obs.shape, dtype=self.dtype, device=obs.device)
 
     # ------------------------------------------------------------ particles
     def with_particles(self, particles: int, risk_q: float = 1.0) -> ModelEnv:
@@ -386,6 +472,8 @@ class ModelEnv(ModelBasedEnvBase):
             particles=particles,
             risk_q=risk_q,
         )
+        if self.compiled:
+            other.compile(fullgraph=self._compiled_step.fullgraph)
         return other.set_keys(**asdict(self._tensor_keys))
 
     def rollout(

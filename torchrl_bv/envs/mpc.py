@@ -203,6 +203,10 @@ class MPCPolicy(TensorDictModuleBase):
             model's observation key.
         action_key (NestedKey, optional): where the real environment reads its action;
             defaults to the model's action key.
+        compile (bool, optional): ``True`` runs the planner's imagined steps through
+            :func:`torch.compile` (:meth:`ModelEnv.compile`; equal to eager within float32
+            rounding, not bitwise), ``False`` runs them eagerly (:meth:`ModelEnv.eager`);
+            ``None`` (default) leaves the environment as it is (eager unless compiled).
 
     Examples:
         >>> from torchrl.envs import GymEnv
@@ -226,7 +230,10 @@ class MPCPolicy(TensorDictModuleBase):
         *,
         observation_key: NestedKey | None = None,
         action_key: NestedKey | None = None,
+        compile: bool | None = None,  # noqa: A002 (torchrl's name for it)
     ) -> None:
+        if compile is not None and not isinstance(compile, bool):
+            raise ValueError(f"compile must be a bool or None, got {compile!r}.")
         if not isinstance(planner, MPCPlannerBase) or not isinstance(planner.env, ModelEnv):
             raise ValueError(
                 "planner must be a torchrl MPCPlannerBase (CEMPlanner, MPPIPlanner) on a "
@@ -235,6 +242,8 @@ class MPCPolicy(TensorDictModuleBase):
         super().__init__()
         self.planner = planner
         env: ModelEnv = planner.env
+        if compile is not None:
+            env.compile() if compile else env.eager()
         self.observation_key = env.observation_key if observation_key is None else observation_key
         self.action_key = env.model_action_key if action_key is None else action_key
         self.in_keys = [self.observation_key]

@@ -96,6 +96,7 @@ class TrainConfig:
     checkpoint_every: int = 1
     drop_last: bool = False
     progress: bool = True
+    compile: bool = False  # one torch.compile'd graph per training step (not bitwise)
 
 
 @dataclass

@@ -627,6 +627,7 @@ def _build_components(
         "optimizer_kwargs": model_optimizer.kwargs,
         "seed": int(cfg.seed),
         "drop_last": bool(cfg.train.drop_last),
+        "compile": bool(cfg.train.get("compile", False)),
         "val_objectives": val_objectives,
     }
     try:

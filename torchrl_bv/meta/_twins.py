@@ -24,6 +24,7 @@ included, for per-agent winner decisions.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import torch
@@ -33,6 +34,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.trainers.base import column_stats, learner_groups, learner_layout
+from torchrl_bv.trainers.compiled import call_with_parameters
 
 if TYPE_CHECKING:
     from torchrl_bv.meta.policy import BetaMetaPolicy
@@ -199,6 +201,19 @@ class _TwinsBase(ABC):
         """
         raise NotImplementedError
 
+    def named_leaves(self) -> dict[str, nn.Parameter]:
+        """:meth:`parameters` by model parameter name."""
+        return dict(zip(self._leaf_names(), self.parameters()))
+
+    @abstractmethod
+    def functional_step(self) -> Callable:
+        """:meth:`step` as ``f(leaves, batch, prepared) -> (loss, (nll_mean, nll_worst))``.
+
+        ``leaves`` maps the names of :meth:`named_leaves` to the tensors to use in their
+        place, for :class:`~torchrl_bv.trainers.compiled.CompiledTrainStep`.
+        """
+        raise NotImplementedError
+
     def as_tensordict(self) -> TensorDict:
         """The canonical views as one TensorDict of batch size ``[T]`` (shares storage)."""
         return TensorDict(
@@ -307,6 +322,18 @@ class VmapTwins(_TwinsBase):
     def step(self, batch: TensorDictBase, prepared: torch.Tensor):
         objective, mean, worst = self._vmapped(self._stacked, prepared, batch)
         return objective.sum(), mean, worst
+
+    def functional_step(self) -> Callable:
+        names, keys, twins = list(self.model_params), self._keys, self.num_twins
+
+        def step(leaves, batch, prepared):
+            stacked = TensorDict(
+                {key: leaves[name] for key, name in zip(keys, names)}, batch_size=[twins]
+            )
+            objective, mean, worst = self._vmapped(stacked, prepared, batch)
+            return objective.sum(), (mean, worst)
+
+        return step
 
 
 class BatchedTwins(_TwinsBase):
@@ -433,6 +460,19 @@ class BatchedTwins(_TwinsBase):
         objective = self.loss_module.objective(nll, mask, **prepared)
         mean, worst = column_stats(nll, mask)
         return objective, mean.view(self.num_twins, -1), worst.view(self.num_twins, -1)
+
+    def functional_step(self) -> Callable:
+        # an agent-batched leaf [T, A, ...] is the copy's [T A, ...] weight viewed
+        shapes = dict(self.twin.named_parameters())
+        shapes = {name: shapes[name].shape for name in self._leaves}
+        call = call_with_parameters(self.twin, self.step)
+
+        def step(leaves, batch, prepared):
+            tensors = {name: value.view(shapes[name]) for name, value in leaves.items()}
+            objective, mean, worst = call(tensors, batch, prepared)
+            return objective, (mean, worst)
+
+        return step
 
 
 def make_twins(

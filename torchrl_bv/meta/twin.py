@@ -11,6 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
+from torchrl_bv._compile import check_compile_flag
 from torchrl_bv.meta._twins import check_policy_ranges, coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
 from torchrl_bv.meta.policy import BetaMetaPolicy
@@ -18,6 +19,7 @@ from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 from torchrl_bv.trainers.base import EpochTrainerBase, _non_negative_float, _positive_int
+from torchrl_bv.trainers.compiled import compiled_step_or_none
 
 __all__ = ["TwinMetaOptimizer"]
 
@@ -103,6 +105,13 @@ class TwinMetaOptimizer(EpochTrainerBase):
             the group models) or ``"auto"`` (default: batched when possible, else vmap). On
             a CPU the batched twins are the faster form; the measured ratios are printed by
             ``benchmarks/bench_twin_epoch.py``.
+        compile: run every mini-batch's step of the twins (forward, loss, backward,
+            t-Adam) as one :func:`torch.compile`'d graph
+            (:class:`~torchrl_bv.trainers.compiled.CompiledTrainStep`), compiled at the first
+            mini-batch; equal to eager training within
+            :data:`~torchrl_bv.trainers.compiled.RTOL`/``ATOL``, not bitwise. Needs t-Adam;
+            falls back to eager (one log line) where compilation fails. The scoring on the
+            validation data stays eager. Defaults to ``False``.
 
     Examples:
         >>> import torch
@@ -149,7 +158,9 @@ class TwinMetaOptimizer(EpochTrainerBase):
         val_statistics: bool = True,
         val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
         vectorize: str = "auto",
+        compile: bool = False,  # noqa: A002 (the option's name everywhere)
     ) -> None:
+        self.compiled = check_compile_flag(compile)
         if meta_objective is None:
             raise ValueError("meta_objective must be a callable (world_model, data) -> float")
         super().__init__(
@@ -218,6 +229,15 @@ class TwinMetaOptimizer(EpochTrainerBase):
             kwargs=self.optimizer_kwargs,
             stacked=True,
         )
+        self._compiled_step = None
+        if self.compiled:
+            self._compiled_step = compiled_step_or_none(
+                self.twins.functional_step(),
+                self.twins.named_leaves(),
+                self.optimizer,
+                "the twins' training step",
+                batch_size=self.batch_size,
+            )
         # One decision per agent column, or one for the whole model (columns=None).
         columns = sum(sub.num_columns for sub in self.world_model.submodels())
         self._decisions: list[list[int] | None] = (
@@ -330,13 +350,22 @@ class TwinMetaOptimizer(EpochTrainerBase):
         prepared = self.twins.prepare(hyper)
         mean_sum = worst_sum = None
         for batch in batches:
-            objective, mean, worst = self.twins.step(batch, prepared)
-            objective.backward()
-            self.optimizer.step()
-            self.optimizer.zero_grad()
+            mean, worst = self._twin_step(batch, prepared)
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
         return mean_sum, worst_sum
+
+    def _twin_step(self, batch: TensorDictBase, prepared) -> tuple[torch.Tensor, torch.Tensor]:
+        """One mini-batch of every twin; their batch NLL mean and worst ``[T, M]``."""
+        if self._compiled_step is not None:
+            out = self._compiled_step(batch, prepared)
+            if out is not None:
+                return out
+        objective, mean, worst = self.twins.step(batch, prepared)
+        objective.backward()
+        self.optimizer.step()
+        self.optimizer.zero_grad()
+        return mean, worst
 
     def _score_twins(self, val_data: TensorDictBase) -> torch.Tensor:
         """The meta-objective of every twin, ``[T, D]``: one column per decision.

@@ -59,6 +59,11 @@ train:
   checkpoint_every: 1     # epochs between checkpoints (a killed run resumes from the last one)
   drop_last: false        # drop the incomplete last mini-batch of an epoch
   progress: true          # show a tqdm progress bar
+  compile: false          # true: every mini-batch's step (model, loss, backward, t-Adam) as one torch.compile'd
+                          # graph, compiled once per run: ~2.5x faster epochs on CPU after 10-60 s of compiling
+                          # (benchmarks/README.md), equal to eager within 1e-4 but not bitwise; false by
+                          # default so that runs stay bitwise those of the reference study (and smoke runs
+                          # do not pay the compilation); falls back to eager (one log line) if it fails
 
 eval:                     # final evaluation on the TEST split, written to results.json
   horizons: [1, 10]       # open-loop NLL horizons H, steps ahead (1: the one-step NLL); raw NLL

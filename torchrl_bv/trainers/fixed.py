@@ -11,10 +11,12 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
+from torchrl_bv._compile import check_compile_flag
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 from torchrl_bv.trainers.base import EpochTrainerBase, column_stats, learner_groups
+from torchrl_bv.trainers.compiled import call_with_parameters, compiled_step_or_none
 from torchrl_bv.trainers.errors import TrainingError
 
 __all__ = ["FixedAlphaTrainer"]
@@ -55,6 +57,13 @@ class FixedAlphaTrainer(EpochTrainerBase):
             validation data, logged each epoch as ``val_<name>`` (e.g. the meta-objective
             at other ``w`` or ``H``, to compare runs under several objectives); they do not
             influence training.
+        compile: run every mini-batch's step (forward, loss, backward, t-Adam) as one
+            :func:`torch.compile`'d graph
+            (:class:`~torchrl_bv.trainers.compiled.CompiledTrainStep`), compiled at the
+            first mini-batch; equal to eager training within
+            :data:`~torchrl_bv.trainers.compiled.RTOL`/``ATOL``, not bitwise. Needs t-Adam;
+            falls back to eager (one log line) where compilation fails. Defaults to
+            ``False`` (eager, bitwise the reference numbers).
 
     Examples:
         >>> import torch
@@ -88,7 +97,9 @@ class FixedAlphaTrainer(EpochTrainerBase):
         drop_last: bool = False,
         val_statistics: bool = True,
         val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
+        compile: bool = False,  # noqa: A002 (the option's name everywhere)
     ) -> None:
+        self.compiled = check_compile_flag(compile)
         super().__init__(
             loss_module,
             meta_objective,
@@ -108,23 +119,52 @@ class FixedAlphaTrainer(EpochTrainerBase):
             kwargs=self.optimizer_kwargs,
             stacked=False,
         )
+        self._compiled_step = None
+        if self.compiled:
+            model = self.world_model
+            self._log_prob = call_with_parameters(model, model.agent_log_prob)
+            self._compiled_step = compiled_step_or_none(
+                self._objective,
+                dict(model.named_parameters()),
+                self.optimizer,
+                "the training step",
+                batch_size=self.batch_size,
+            )
+
+    def _objective(self, params, batch):
+        """The step of :meth:`_step` as a function of the parameters (for the compiled step)."""
+        loss = self.loss_module
+        nll = -self._log_prob(params, batch)
+        mask = loss.valid_mask(batch)
+        mean, worst = column_stats(nll, mask)
+        on_mean = loss.mean_branch(nll.detach(), mask)  # aux holds tensors only, no None
+        return loss.objective(nll, mask), (mean, worst) + (() if on_mean is None else (on_mean,))
+
+    def _step(self, batch: TensorDictBase):
+        """One mini-batch: ``(nll mean [M], nll worst [M], mean-branch share or None)``."""
+        if self._compiled_step is not None:
+            out = self._compiled_step(batch)
+            if out is not None:
+                return out if len(out) == 3 else (*out, None)
+        model, loss = self.world_model, self.loss_module
+        nll = -model.agent_log_prob(batch)
+        mask = loss.valid_mask(batch)
+        objective = loss.objective(nll, mask)
+        objective.backward()
+        self.optimizer.step()
+        self.optimizer.zero_grad()
+        mean, worst = column_stats(nll, mask)
+        return mean, worst, loss.mean_branch(nll.detach(), mask)
 
     def _train_epoch(
         self, train_data: TensorDictBase, val_data: TensorDictBase | None
     ) -> dict[str, float]:
-        model, loss = self.world_model, self.loss_module
+        loss = self.loss_module
         mean_sum = worst_sum = None
         branch = []
         batches = self.epoch_batches(train_data)
         for batch in batches:
-            nll = -model.agent_log_prob(batch)
-            mask = loss.valid_mask(batch)
-            objective = loss.objective(nll, mask)
-            objective.backward()
-            self.optimizer.step()
-            self.optimizer.zero_grad()
-            mean, worst = column_stats(nll, mask)
-            on_mean = loss.mean_branch(nll.detach(), mask)
+            mean, worst, on_mean = self._step(batch)
             if on_mean is not None:
                 branch.append(on_mean)
             mean_sum = mean if mean_sum is None else mean_sum + mean
