@@ -18,7 +18,10 @@ times a tiny one.
 ``--compile`` plans with a compiled imagined step as well (``MPCPolicy(..., compile=True)``:
 model, termination and reward of every imagined step one ``torch.compile``'d graph), in
 the same interleaved repeats, and prints compiled / eager per P (target at P = 1: <= 0.5)
-and the compile time (the warm-up). ``--device cuda`` plans on the GPU.
+and the compile time (the warm-up); it also plans eagerly through torchrl's own
+``ModelBasedEnvBase._step`` (a copy, the step module, a selection: the step before
+``ModelEnv._step`` built its result at once), the "before" of both. ``--device cuda``
+plans on the GPU.
 
 Run: ``python benchmarks/bench_planning_particles.py [--particles 1 5 10] [--states 8]
 [--repeats 3] [--hidden 100 100 100] [--risk-q 0.2] [--threads 1] [--compile]
@@ -34,6 +37,7 @@ import time
 import torch
 from tensordict import TensorDict
 from torchrl.envs import GymEnv
+from torchrl.envs.model_based import ModelBasedEnvBase
 
 from torchrl_bv.envs import (
     LunarLanderReward,
@@ -75,16 +79,18 @@ def main() -> None:
     device = torch.device(ns.device)
     model = GaussianWorldModel(8, 2, hidden_sizes=tuple(ns.hidden)).eval().to(device)
     dream = ModelEnv(model, LunarLanderReward(), LunarLanderTermination(), action_bounds=(-1, 1))
-    variants = [False, True] if ns.compile else [False]
+    variants = ["base", False, True] if ns.compile else [False]
     keys = [(p, c) for c in variants for p in ns.particles]
-    policies = {
-        (p, c): MPCPolicy(make_planner(dream.with_particles(p, ns.risk_q), "cem", **CEM), compile=c)
-        for p, c in keys
-    }
+    policies = {}
+    for p, c in keys:
+        env = dream.with_particles(p, ns.risk_q)
+        if c == "base":  # torchrl's step: a copy, the step module, a selection
+            env.__dict__["_step"] = ModelBasedEnvBase._step.__get__(env)
+        policies[p, c] = MPCPolicy(make_planner(env, "cem", **CEM), compile=c is True)
     for key, policy in policies.items():  # warm-up (and the compilation)
         start = time.perf_counter()
         policy(states[0].clone())
-        if key[1]:
+        if key[1] is True:
             step = policy.env._compiled_step
             print(
                 f"P={key[0]} compiled: first plan {time.perf_counter() - start:.1f} s, "
@@ -102,7 +108,7 @@ def main() -> None:
                     torch.cuda.synchronize()
                 wall[key].append(policy.planning_seconds)
                 cpu[key].append(policy.planning_cpu_seconds)
-    base = (ns.particles[0], False)
+    base = (ns.particles[0], variants[0])
     med = {k: statistics.median(v) for k, v in wall.items()}
     cpu_med = {k: statistics.median(v) for k, v in cpu.items()}
     low = {k: min(v) for k, v in wall.items()}
@@ -115,23 +121,28 @@ def main() -> None:
         f"{'P':>4} {'':>8} {'batch':>6} {'median ms':>10} {'ratio':>6} {'min ms':>8} {'ratio':>6} "
         f"{'cpu ms':>8} {'ratio':>6}"
     )
+    names = {"base": "torchrl", False: "eager", True: "compiled"}
     for key in keys:
         p, c = key
         print(
-            f"{p:>4} {'compiled' if c else 'eager':>8} {CEM['population'] * p:>6} "
+            f"{p:>4} {names[c]:>8} {CEM['population'] * p:>6} "
             f"{1e3 * med[key]:>10.1f} {med[key] / med[base]:>6.2f} "
             f"{1e3 * low[key]:>8.1f} {low[key] / low[base]:>6.2f} "
             f"{1e3 * cpu_med[key]:>8.1f} {cpu_med[key] / cpu_med[base]:>6.2f}"
         )
     if ns.compile:
         for p in ns.particles:
-            eager, compiled = (p, False), (p, True)
-            print(
-                f"P={p}: compiled / eager per real step: median wall "
-                f"{med[compiled] / med[eager]:.2f}, min wall {low[compiled] / low[eager]:.2f}, "
-                f"median CPU {cpu_med[compiled] / cpu_med[eager]:.2f}"
-                + (" (target <= 0.5)" if p == 1 else "")
-            )
+            for a, b in (
+                ((p, True), (p, "base")),
+                ((p, True), (p, False)),
+                ((p, False), (p, "base")),
+            ):
+                print(
+                    f"P={p}: {names[a[1]]} / {names[b[1]]} per real step: median wall "
+                    f"{med[a] / med[b]:.2f}, min wall {low[a] / low[b]:.2f}, "
+                    f"median CPU {cpu_med[a] / cpu_med[b]:.2f}"
+                    + (" (target <= 0.5)" if p == 1 and a[1] is True and b[1] == "base" else "")
+                )
 
 
 if __name__ == "__main__":

@@ -165,6 +165,30 @@ def test_eager_default_path_is_bitwise_unchanged_reference():
     assert_params_equal(trainer.world_model, model)
 
 
+def test_model_env_step_equals_the_base_class_step_bitwise():
+    """ModelEnv._step builds the base class's result at once: same keys, same tensors."""
+    from torchrl.envs.model_based import ModelBasedEnvBase
+
+    for particles in (1, 3):
+        env = ModelEnv(
+            GaussianWorldModel(8, 2, hidden_sizes=(8,)),
+            LunarLanderReward(),
+            LunarLanderTermination(),
+            action_bounds=(-1, 1),
+            particles=particles,
+        )
+        td = env.reset(TensorDict(observation=torch.randn(4, 8) * 0.3, batch_size=[4]))
+        td["action"] = torch.rand(4, 2) * 2 - 1
+        torch.manual_seed(1)
+        mine = env._step(td.clone())
+        torch.manual_seed(1)
+        base = ModelBasedEnvBase._step(env, td.clone())
+        assert set(mine.keys(True, True)) == set(base.keys(True, True))
+        for key in base.keys(True, True):
+            assert torch.equal(mine[key], base[key]), key
+        assert mine.batch_size == base.batch_size and mine.device == base.device
+
+
 # ------------------------------------------------------------------ fallback
 
 

@@ -41,22 +41,28 @@ class _ImaginedStep(TensorDictModuleBase):
         self.in_keys = [env.observation_key, keys.action]
         self.out_keys = [env.observation_key, keys.reward, keys.terminated, keys.done]
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def step_tensors(
+        self, tensordict: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(next observation, reward, terminated)`` of ``tensordict``; counts the call."""
         env = self._env[0]
-        keys = env.tensor_keys
         env.model_calls += 1
         env.model_samples += tensordict.batch_size.numel()
         compiled = env._compiled_step
-        out = NOT_COMPILED
         if compiled is not None:  # the same step, through torch.compile
             out = compiled.compiled_call(
                 tensordict.get(env.observation_key),
-                tensordict.get(keys.action),
+                tensordict.get(env.tensor_keys.action),
                 env._noise(tensordict),
             )
-        if out is NOT_COMPILED:
-            out = env.imagine(tensordict)
-        next_obs, reward, terminated = out
+            if out is not NOT_COMPILED:
+                return out
+        return env.imagine(tensordict)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        env = self._env[0]
+        keys = env.tensor_keys
+        next_obs, reward, terminated = self.step_tensors(tensordict)
         tensordict.set(env.observation_key, next_obs)
         tensordict.set(keys.reward, reward)
         tensordict.set(keys.terminated, terminated)
@@ -547,6 +553,27 @@ class ModelEnv(ModelBasedEnvBase):
             device=out.device,
         )
         return result.refine_names(..., "time")
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The base class's step (a shallow copy, the step module, a selection), built at once.
+
+        ``ModelBasedEnvBase._step`` copies the input, lets :attr:`world_model` write into
+        the copy and selects the observation, reward and done entries; the same entries
+        (the same tensors) are put into a new TensorDict here, which saves the copy and the
+        selection on every imagined step.
+        """
+        next_obs, reward, terminated = self.world_model.step_tensors(tensordict)
+        keys = self._tensor_keys
+        return TensorDict(
+            {
+                self.observation_key: next_obs,
+                keys.reward: reward,
+                keys.terminated: terminated,
+                keys.done: terminated.clone(),
+            },
+            batch_size=tensordict.batch_size,
+            device=tensordict.device,
+        )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         obs_key = self.observation_key
