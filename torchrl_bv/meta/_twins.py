@@ -24,6 +24,7 @@ included, for per-agent winner decisions.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import torch
@@ -33,6 +34,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.trainers.base import column_stats, learner_groups, learner_layout
+from torchrl_bv.trainers.compiled import call_with_parameters
 
 if TYPE_CHECKING:
     from torchrl_bv.meta.policy import BetaMetaPolicy
@@ -199,6 +201,19 @@ class _TwinsBase(ABC):
         """
         raise NotImplementedError
 
+    def named_leaves(self) -> dict[str, nn.Parameter]:
+        """:meth:`parameters` by model parameter name."""
+        return dict(zip(self._leaf_names(), self.parameters()))
+
+    @abstractmethod
+    def functional_step(self) -> Callable:
+        """:meth:`step` as ``f(leaves, batch, prepared) -> (loss, (nll_mean, nll_worst))``.
+
+        ``leaves`` maps the names of :meth:`named_leaves` to the tensors to use in their
+        place, for :class:`~torchrl_bv.trainers.compiled.CompiledTrainStep`.
+        """
+        raise NotImplementedError
+
     @abstractmethod
     def step_nll(self, batch: TensorDictBase, prepared):
         """:meth:`step`, also returning the per-sample NLL of every learner and column.
@@ -343,6 +358,18 @@ class VmapTwins(_TwinsBase):
             mask = mask.reshape(*batch_shape, -1)
         return objective.sum(), mean, worst, nll, mask
 
+    def functional_step(self) -> Callable:
+        names, keys, twins = list(self.model_params), self._keys, self.num_twins
+
+        def step(leaves, batch, prepared):
+            stacked = TensorDict(
+                {key: leaves[name] for key, name in zip(keys, names)}, batch_size=[twins]
+            )
+            objective, mean, worst = self._vmapped(stacked, prepared, batch)
+            return objective.sum(), (mean, worst)
+
+        return step
+
 
 class BatchedTwins(_TwinsBase):
     """The twins as ``T`` times the agents of the model's stacked copy (``stacked(T)``).
@@ -478,6 +505,19 @@ class BatchedTwins(_TwinsBase):
             nll.detach(),
             mask,
         )
+
+    def functional_step(self) -> Callable:
+        # an agent-batched leaf [T, A, ...] is the copy's [T A, ...] weight viewed
+        shapes = dict(self.twin.named_parameters())
+        shapes = {name: shapes[name].shape for name in self._leaves}
+        call = call_with_parameters(self.twin, self.step)
+
+        def step(leaves, batch, prepared):
+            tensors = {name: value.view(shapes[name]) for name, value in leaves.items()}
+            objective, mean, worst = call(tensors, batch, prepared)
+            return objective, (mean, worst)
+
+        return step
 
 
 def make_twins(
