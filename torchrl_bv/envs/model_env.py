@@ -13,6 +13,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
+from torchrl_bv._checks import is_int, is_real
 from torchrl_bv._compile import NOT_COMPILED, LazyCompiled
 
 __all__ = ["ModelEnv", "RewardFn", "TerminationFn", "check_particles", "lower_tail_weights"]
@@ -682,9 +683,9 @@ def check_particles(particles: int, risk_q: float) -> None:
         ...
         ValueError: particles: expected an integer >= 1, got 0.
     """
-    if isinstance(particles, bool) or not isinstance(particles, int) or particles < 1:
+    if not is_int(particles) or particles < 1:
         raise ValueError(f"particles: expected an integer >= 1, got {particles!r}.")
-    if isinstance(risk_q, bool) or not isinstance(risk_q, (int, float)) or not 0 < risk_q <= 1:
+    if not is_real(risk_q) or not 0 < risk_q <= 1:
         raise ValueError(f"risk_q: expected a number in (0, 1], got {risk_q!r}.")
 
 

@@ -32,6 +32,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 
+from torchrl_bv._checks import is_int
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.trainers.base import column_stats, learner_groups, learner_layout
 from torchrl_bv.trainers.compiled import call_with_parameters
@@ -147,7 +148,7 @@ class _TwinsBase(ABC):
         names: list[str],
         num_twins: int = TWINS,
     ) -> None:
-        if isinstance(num_twins, bool) or not isinstance(num_twins, int) or num_twins < 1:
+        if not is_int(num_twins) or num_twins < 1:
             raise ValueError(f"num_twins must be a positive int, got {num_twins!r}")
         self.world_model = world_model
         self.loss_module = loss_module
