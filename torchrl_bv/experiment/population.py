@@ -44,6 +44,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_bv._checks import is_real
 from torchrl_bv.experiment.build import build, check_horizon, check_splits, validate_config
 from torchrl_bv.experiment.device import resolve_device
 from torchrl_bv.experiment.divergence import MARGIN_NATS_PER_DIM, check_divergence, reference_nll
@@ -125,7 +126,7 @@ def _population_node(cfg: DictConfig) -> dict[str, Any]:
         if not values:
             raise ConfigError(f"population.{name}: expected at least one value, got an empty list.")
         for value in values:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if not is_real(value):
                 raise ConfigError(
                     f"population.{name}: expected numbers, got {value!r} in {values}."
                 )
