@@ -9,6 +9,9 @@
 - :func:`make_planner`, :class:`MPCPolicy`: torchrl's ``CEMPlanner`` / ``MPPIPlanner`` on a
   :class:`ModelEnv`, as the policy of the real environment (:func:`check_planner_options`:
   the checks of their options);
+- :class:`WarmCEMPlanner` (``make_planner(env, "cem_warm")``): CEM started from the
+  previous step's plan shifted by one step; :class:`ResetPlannerOnInit` forgets that plan
+  when an episode starts (:mod:`.warm_cem`);
 - :mod:`.episodes`: seeded episodes in the real environments, their scores and the
   yardsticks (imported on use: it loads gymnasium and mpe2).
 
@@ -32,6 +35,7 @@ from torchrl_bv.envs.mpc import (
     make_planner,
 )
 from torchrl_bv.envs.pursuit import CAPTURE_RADIUS, PursuitReward, prey_distances
+from torchrl_bv.envs.warm_cem import ResetPlannerOnInit, WarmCEMPlanner
 
 __all__ = [
     "CAPTURE_RADIUS",
@@ -42,8 +46,10 @@ __all__ = [
     "PLANNERS",
     "PlannedReturn",
     "PursuitReward",
+    "ResetPlannerOnInit",
     "RewardFn",
     "TerminationFn",
+    "WarmCEMPlanner",
     "check_planner_options",
     "lunar_lander_fuel",
     "lunar_lander_outcome",

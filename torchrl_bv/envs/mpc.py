@@ -16,8 +16,8 @@ from torchrl_bv.envs.model_env import ModelEnv, check_particles
 
 __all__ = ["PLANNERS", "MPCPolicy", "PlannedReturn", "check_planner_options", "make_planner"]
 
-#: Planner names understood by :func:`make_planner`.
-PLANNERS = ("cem", "mppi")
+#: Planner names understood by :func:`make_planner` (``cem_warm``: :mod:`.warm_cem`).
+PLANNERS = ("cem", "mppi", "cem_warm")
 
 
 class PlannedReturn(TensorDictModuleBase):
@@ -64,6 +64,7 @@ def check_planner_options(
     temperature: float = 1.0,
     particles: int = 1,
     risk_q: float = 1.0,
+    **warm: object,
 ) -> None:
     """Refuses the options that :func:`make_planner` cannot build a planner with.
 
@@ -101,6 +102,19 @@ def check_planner_options(
     ):
         raise ValueError(f"temperature: expected a finite number > 0, got {temperature!r}.")
     check_particles(particles, risk_q)
+    _check_warm(name, warm)
+
+
+def _check_warm(name: str, warm: dict[str, object]) -> None:
+    """The options of ``cem_warm`` (:func:`~torchrl_bv.envs.warm_cem.check_warm_options`)."""
+    from torchrl_bv.envs.warm_cem import check_warm_options
+
+    check_warm_options(**warm)  # a TypeError names an option no planner takes
+    if name != "cem_warm" and warm.get("action_repeat", 1) != 1:
+        raise ValueError(
+            f"action_repeat: only the cem_warm planner repeats actions, got "
+            f"{warm['action_repeat']!r} for {name}."
+        )
 
 
 def make_planner(
@@ -114,6 +128,7 @@ def make_planner(
     temperature: float = 1.0,
     particles: int | None = None,
     risk_q: float | None = None,
+    **warm: object,
 ) -> MPCPlannerBase:
     """A :class:`~torchrl.modules.CEMPlanner` or :class:`~torchrl.modules.MPPIPlanner` of torchrl.
 
@@ -135,6 +150,9 @@ def make_planner(
             When either differs from ``env``'s, the planner rolls out
             ``env.with_particles(particles, risk_q)`` (``planner.env``) and ``env`` is left
             as it is.
+        **warm: ``cem_warm``'s options (``action_repeat``, ``fill``, ``reset_std``,
+            ``init_std``) of :class:`~torchrl_bv.envs.warm_cem.WarmCEMPlanner`; the other
+            planners take ``action_repeat=1`` only.
 
     Raises:
         ValueError: ``env`` is not a :class:`ModelEnv`, or an option is refused by
@@ -159,6 +177,7 @@ def make_planner(
         iterations=iterations,
         elites=elites,
         temperature=temperature,
+        **warm,
     )
     if particles is not None or risk_q is not None:
         wanted = (
@@ -169,6 +188,13 @@ def make_planner(
         if wanted != (env.particles, env.risk_q):
             env = env.with_particles(*wanted)
     reward_key = ("next", env.tensor_keys.reward)
+    if name == "cem_warm":
+        from torchrl_bv.envs.warm_cem import WarmCEMPlanner
+
+        return WarmCEMPlanner(
+            env, horizon, iterations, population, elites, reward_key=reward_key, **warm
+        )
+    warm.pop("action_repeat", None)  # 1: checked above
     if name == "cem":
         return CEMPlanner(env, horizon, iterations, population, elites, reward_key=reward_key)
     return MPPIPlanner(
