@@ -7,8 +7,10 @@ without loading torch, and every producer and consumer spells a name the same wa
 Examples:
     >>> LOG_KEYS.val_meta, LOG_KEYS.mean("alpha"), LOG_KEYS.tracked("h10")
     ('val_meta', 'alpha_mean', 'val_h10')
-    >>> RESULTS_FILE, EVALUATION_FILE
-    ('results.json', 'evaluation.json')
+    >>> RESULTS_FILE, EVALUATION_FILE, MBRL_FILE
+    ('results.json', 'evaluation.json', 'mbrl.json')
+    >>> ONLINE_KEYS.env_steps, ONLINE_KEYS.open_loop(10)
+    ('env_steps', 'model_open_loop_nll_h10')
 """
 
 from __future__ import annotations
@@ -21,9 +23,14 @@ __all__ = [
     "EVALUATION_FILE",
     "LOGS_DIR",
     "LOG_KEYS",
+    "MBRL_DATASET_DIR",
+    "MBRL_FILE",
+    "ONLINE_KEYS",
+    "ONLINE_METADATA",
     "RESULTS_FILE",
     "TEST_META_OBJECTIVE",
     "EpochLogKeys",
+    "OnlineRecordKeys",
 ]
 
 CONFIG_FILE = "config.yaml"  # a run's resolved configuration
@@ -31,6 +38,11 @@ RESULTS_FILE = "results.json"  # test-split metrics, written last: marks a finis
 EVALUATION_FILE = "evaluation.json"  # closed-loop episodes (``torchrl-bv evaluate``)
 LOGS_DIR = "logs"  # torchrl CSVLogger scalars, one CSV per metric (step = epoch)
 CHECKPOINTS_DIR = "checkpoints"
+MBRL_FILE = "mbrl.json"  # online model-based RL (``torchrl-bv mbrl``): one record per iteration
+MBRL_DATASET_DIR = "dataset"  # the run's own dataset of ``torchrl-bv mbrl``, grown every iteration
+# The entry of a dataset's ``metadata.json`` ``collection`` that records its online growth
+# (``torchrl_bv.data.online``): the starting transitions and every appended iteration.
+ONLINE_METADATA = "online"
 # results.json "test" entry of the run's meta-objective; f"{...}_{name}" for val_objectives
 TEST_META_OBJECTIVE = "meta_objective"
 
@@ -114,3 +126,56 @@ class EpochLogKeys:
 
 
 LOG_KEYS = EpochLogKeys()
+
+
+@dataclass(frozen=True)
+class OnlineRecordKeys:
+    """Keys of one iteration's record in ``mbrl.json`` (:class:`~torchrl_bv.trainers.OnlineLoop`).
+
+    Beside these, a record holds the closed-loop metrics of the iteration's episodes,
+    named by the environment registry (``Metric.summary_key``: ``success_rate``,
+    ``crashed_rate``, ``return_mean``, ... ; ``capture_rate``, ``captures_mean``, ...).
+
+    Attributes:
+        iteration: the iteration (0-based).
+        env_steps: real-environment steps flown by the loop so far (this iteration's
+            episodes included; the starting dataset is not counted).
+        episodes: real episodes flown by the loop so far.
+        transitions: transitions of the run's dataset after the iteration's append.
+        epoch: epochs trained after the iteration (the CSV logs' last step + 1).
+        model_nll_mean: raw one-step NLL of the model that planned the iteration's
+            episodes, along them (mean over their transitions, nats).
+        alpha_mean: alpha-bar after the iteration's training (the meta-policy mean; a
+            fixed method's coefficient), as logged in ``alpha_mean.csv``.
+        hyperparameters: every hyperparameter's ``<name>_mean`` after the iteration.
+        val_nll_mean: validation NLL of the model after the iteration's training.
+        planning_cpu_seconds_per_step: planning CPU time per real step of the iteration.
+        wall_seconds: wall time of the iteration's collection.
+        timing: the keys that are measurements of time, not results (they differ between
+            an uninterrupted run and a resumed one).
+    """
+
+    iteration: str = "iteration"
+    env_steps: str = "env_steps"
+    episodes: str = "episodes"
+    transitions: str = "transitions"
+    epoch: str = "epoch"
+    model_nll_mean: str = "model_nll_mean"
+    alpha_mean: str = "alpha_mean"
+    hyperparameters: str = "hyperparameters"
+    val_nll_mean: str = "val_nll_mean"
+    planning_cpu_seconds_per_step: str = "planning_cpu_seconds_per_step"
+    wall_seconds: str = "wall_seconds"
+
+    @property
+    def timing(self) -> tuple[str, ...]:
+        """The timing keys (``planning_cpu_seconds_per_step``, ``wall_seconds``)."""
+        return (self.planning_cpu_seconds_per_step, self.wall_seconds)
+
+    @staticmethod
+    def open_loop(horizon: int) -> str:
+        """The model's raw NLL ``horizon`` steps ahead along the episodes it planned."""
+        return f"model_open_loop_nll_h{int(horizon)}"
+
+
+ONLINE_KEYS = OnlineRecordKeys()

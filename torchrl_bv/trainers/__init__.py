@@ -4,7 +4,8 @@
 :func:`run_fingerprint` and :func:`load_world_model` use of a trainer;
 :class:`EpochTrainerBase` implements it up to one method, and :class:`FixedAlphaTrainer`
 (the fixed-alpha baselines) and :class:`~torchrl_bv.meta.TwinMetaOptimizer` (the twins)
-build on it.
+build on it. :class:`OnlineLoop` (``online.py``) is online model-based RL around a trainer:
+it flies a planning policy in the real environment, grows the dataset and trains on.
 """
 
 from torchrl_bv.trainers.base import EpochTrainerBase, learner_groups, learner_layout
@@ -21,6 +22,7 @@ from torchrl_bv.trainers.errors import CheckpointError, TrainingError
 from torchrl_bv.trainers.fit import fit, scalars_dir
 from torchrl_bv.trainers.fixed import FixedAlphaTrainer
 from torchrl_bv.trainers.hook import OfflineEpochs, TwinMetaHook
+from torchrl_bv.trainers.online import ExplorationNoise, OnlineLoop, collect_episodes
 from torchrl_bv.trainers.protocol import WORLD_MODEL_STATE, EpochTrainer, check_trainer
 
 __all__ = [
@@ -29,11 +31,14 @@ __all__ = [
     "CheckpointError",
     "EpochTrainer",
     "EpochTrainerBase",
+    "ExplorationNoise",
     "FixedAlphaTrainer",
     "OfflineEpochs",
+    "OnlineLoop",
     "TrainingError",
     "TwinMetaHook",
     "check_trainer",
+    "collect_episodes",
     "fit",
     "get_rng_state",
     "learner_groups",
