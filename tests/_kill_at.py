@@ -13,9 +13,11 @@ POINT is one of
 * ``rename:NAME:N``: the N-th write of NAME is complete in its temporary file, killed
   just before the rename;
 * ``csv-row:N``: halfway through the N-th CSV row the logger writes (a row cut short);
-* ``save-dataset``: halfway through writing a dataset's tensors (``.NAME.partial-*``);
-* ``swap-dataset``: while ``overwrite`` replaces a dataset, between moving the old one
-  aside (``.NAME.replaced-*``) and renaming the new one into place;
+* ``save-dataset[:N]``: halfway through writing a dataset's tensors (``.NAME.partial-*``),
+  of the N-th dataset written (default 1);
+* ``swap-dataset[:N]``: while ``overwrite`` replaces a dataset, between moving the old one
+  aside (``.NAME.replaced-*``) and renaming the new one into place (the N-th rename of a
+  new dataset into place, default 1);
 * ``hold:FILE``: after the first checkpoint (or before a dataset is saved) touch
   ``FILE.waiting`` and wait until ``FILE`` exists, holding the run's (dataset's) lock;
 * ``fsize:BYTES``: no file may grow beyond BYTES (``RLIMIT_FSIZE``, ``SIGXFSZ`` ignored):
@@ -130,19 +132,25 @@ def arm(point: str) -> None:
             return real_add(self, name, value, global_step=global_step)
 
         CSVExperiment.add_scalar = add_scalar
-    elif point == "swap-dataset":
-        real_rename = os.rename
+    elif point.split(":")[0] == "swap-dataset":
+        real_rename, nth, count = os.rename, int((point.split(":") + ["1"])[1]), {"n": 0}
 
         def rename(src, dst, *a, **k):
             if ".partial-" in os.path.basename(os.fspath(src)):
-                die()
+                count["n"] += 1
+                if count["n"] == nth:
+                    die()
             return real_rename(src, dst, *a, **k)
 
         os.rename = rename
-    elif point == "save-dataset":
+    elif point.split(":")[0] == "save-dataset":
         real_memmap = storage.TensorDictBase.memmap
+        nth, count = int((point.split(":") + ["1"])[1]), {"n": 0}
 
         def memmap(self, prefix=None, **kwargs):
+            count["n"] += 1
+            if count["n"] < nth:
+                return real_memmap(self, prefix=prefix, **kwargs)
             real_memmap(self[: len(self) // 2], prefix=prefix, **kwargs)
             die()
 

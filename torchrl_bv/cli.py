@@ -15,6 +15,8 @@ everywhere::
     torchrl-bv report sweeps/lunar_lander_weighted
     torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 \
         yardsticks=[heuristic,random]          # closed-loop MPC with every trained model
+    torchrl-bv mbrl recipe=lunar_lander/spmo_mo mbrl.iterations=10 mbrl.episodes=5 \
+        mbrl.epochs=10                         # online model-based RL (MPC, append, train on)
 
 ``train --cfg job`` prints the composed configuration, ``train --help`` lists the config
 groups (Hydra's own flags). User errors end with one line on stderr and exit status 2
@@ -45,8 +47,8 @@ from torchrl_bv.environments import ENV_NAMES
 __all__ = ["main"]
 
 PROG = "torchrl-bv"  # the same as torchrl_bv.experiment.hydra_glue.PROG
-COMMANDS = ("collect", "train", "sweep", "tune", "evaluate", "report")
-USAGE = f"""usage: {PROG} {{collect,train,sweep,tune,evaluate,report}} [ARGS...]
+COMMANDS = ("collect", "train", "sweep", "tune", "evaluate", "mbrl", "report")
+USAGE = f"""usage: {PROG} {{collect,train,sweep,tune,evaluate,mbrl,report}} [ARGS...]
 
   collect ENV [key=value ...]   collect a dataset (ENV: {" | ".join(ENV_NAMES)});
                                 --out DIR, --size N, --seed S, --operator scripted|keyboard,
@@ -60,9 +62,12 @@ USAGE = f"""usage: {PROG} {{collect,train,sweep,tune,evaluate,report}} [ARGS...]
   report DIR [--out OUT]        figures and tables of a run or sweep directory
   evaluate DIR [key=value ...]  closed-loop episodes with MPC on every trained model of DIR
                                 (planner=cem|mppi, episodes=N, yardsticks=[heuristic,random])
+  mbrl [RUN_DIR] [key=value ...]
+                                online model-based RL: MPC episodes, append, train on
+                                (mbrl.iterations=N, mbrl.episodes=M, mbrl.epochs=E)
 
 Run `{PROG} COMMAND --help` for the options of a command (Hydra's help for
-collect/train/sweep/evaluate: config groups and their choices).
+collect/train/sweep/evaluate/mbrl: config groups and their choices).
 """
 ENV_CHOICES = ENV_NAMES  # the registry's names (torchrl_bv.environments)
 USER_ERROR_STATUS = 2  # a user error (one line on stderr); 3: a run diverged (RunDivergedError)
@@ -73,6 +78,7 @@ _INTERRUPTED = {  # what Ctrl-C leaves behind, per command
     "tune": "finished trials are kept, run the same command again to continue",
     "report": "the report was not completed, run it again",
     "evaluate": "finished episodes are kept in evaluation.json, run it again to continue",
+    "mbrl": "appended episodes and finished epochs are kept, continue with resume=true",
 }
 
 
@@ -202,10 +208,26 @@ def _evaluate_task(cfg: Any) -> Any:
     return _glue().guard(evaluate_task, cfg)
 
 
+def _mbrl_task(cfg: Any) -> Any:
+    from torchrl_bv.experiment.mbrl import mbrl_task
+
+    return _glue().guard(mbrl_task, cfg)
+
+
 def _run_hydra(
     command: str, config_name: str, task: Callable[[Any], Any], args: Sequence[str]
 ) -> int:
     return _glue().run_hydra(command, config_name, task, args)
+
+
+def _mbrl(args: list[str]) -> int:
+    """``mbrl [RUN_DIR] [overrides]``: ``mbrl.yaml`` composed with its schema (then restored)."""
+    from torchrl_bv.experiment.mbrl_schema import mbrl_schema, register_mbrl_schema
+
+    with mbrl_schema():
+        return _glue().run_hydra(
+            "mbrl", "mbrl", _mbrl_task, _train_args(args), schemas=register_mbrl_schema
+        )
 
 
 class _Terminated(KeyboardInterrupt):
@@ -522,6 +544,8 @@ def _dispatch(argv: list[str]) -> int:
         return _tune(args)
     if command == "evaluate":
         return _run_hydra("evaluate", "evaluate", _evaluate_task, _evaluate_args(args))
+    if command == "mbrl":
+        return _mbrl(args)
     return _report(args)
 
 

@@ -181,7 +181,12 @@ def check_flags(command: str, args: Sequence[str]) -> None:
 
 
 def run_hydra(
-    command: str, config_name: str, task: Callable[[Any], Any], args: Sequence[str]
+    command: str,
+    config_name: str,
+    task: Callable[[Any], Any],
+    args: Sequence[str],
+    *,
+    schemas: Callable[[], None] | None = None,
 ) -> int:
     """Runs ``task`` as ``hydra.main`` would for ``torchrl-bv COMMAND ARGS`` (in-process).
 
@@ -195,6 +200,8 @@ def run_hydra(
         config_name: the primary config of :mod:`torchrl_bv.recipes` (``train``, ...).
         task: the Hydra task, ``f(cfg)``.
         args: Hydra's command line (flags and overrides).
+        schemas: registers more structured configs after the standard ones (e.g.
+            ``mbrl``'s :func:`~torchrl_bv.experiment.mbrl_schema.register_mbrl_schema`).
 
     Returns:
         0 (errors are raised).
@@ -210,6 +217,8 @@ def run_hydra(
     register_schemas()
     register_evaluate_schema()
     register_resolvers()
+    if schemas is not None:
+        schemas()
     entry = hydra.main(config_path=SEARCH_PATH, config_name=config_name, version_base="1.3")(task)
     jobs = JobLineFilter(sys.stderr)
     with _patched_argv_env([f"{PROG} {command}", *args]), contextlib.redirect_stderr(jobs):
