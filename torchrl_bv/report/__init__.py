@@ -14,7 +14,11 @@ seed twice in a condition is refused), and writes into ``OUT``:
 - ``report.md``: the tables (mean ± 95% CI half-width over seeds) and links to the figures;
 - ``summary.json``: the same numbers at full precision;
 - with ``evaluation.json`` files of ``torchrl-bv evaluate`` below the directory, a closed-loop
-  section, ``closed_loop_<env>.png`` and ``closed_loop.json`` (:mod:`.evaluation`).
+  section, ``closed_loop_<env>.png`` and ``closed_loop.json`` (:mod:`.evaluation`);
+- with ``mbrl.json`` files of ``torchrl-bv mbrl`` below the directory, an online section,
+  ``online_<env>.png`` (rates and scores against environment steps, one curve per method,
+  95% CI over seeds) and ``online.json`` (:mod:`.online`). Those runs are left out of the
+  offline tables and figures above (their epochs train on a growing dataset).
 
 Runs whose ``results.json`` records a divergence
 (:mod:`torchrl_bv.experiment.divergence`) are left out of the tables and figures (their NLL
@@ -39,6 +43,7 @@ from torchrl_bv.report.figures import (
     metric_bars,
 )
 from torchrl_bv.report.grid import grid_figure, grid_panels, grid_table
+from torchrl_bv.report.online import online_section
 from torchrl_bv.report.runs import RunRecord, find_runs, load_run, read_scalar_csv
 from torchrl_bv.report.stats import ci_interval, mean_ci95
 from torchrl_bv.report.summary import (
@@ -125,7 +130,9 @@ def make_report(
     if isinstance(last_epochs, bool) or not isinstance(last_epochs, int) or last_epochs < 1:
         raise ConfigError(f"last_epochs: expected an integer >= 1, got {last_epochs!r}.")
     directory = Path(directory)
-    runs = find_runs(directory)
+    found = find_runs(directory)
+    # torchrl-bv mbrl runs (their config has the mbrl node) are the online section's
+    runs = [r for r in found if not any(k.startswith("mbrl.") for k in r.settings)]
     out = Path(out_dir) if out_dir is not None else directory / "report"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -133,6 +140,18 @@ def make_report(
         raise RunDirectoryError(
             f"{out}: cannot create the report directory ({err.strerror or err})."
         ) from None
+    if not runs:  # only torchrl-bv mbrl runs
+        lines = [
+            f"# torchrl-bv report: {directory}",
+            "",
+            f"{len(found)} online runs (torchrl-bv mbrl).",
+            "",
+            *online_section(directory, out),
+            *closed_loop_section(directory, out),
+        ]
+        atomic_write_text(out / "report.md", "\n".join(lines))
+        atomic_write_text(out / "summary.json", "[]\n")
+        return out
     for stale in (p for prefix in _FIGURE_PREFIXES for p in out.glob(f"{prefix}_*.png")):
         stale.unlink()  # figures of an earlier report of this directory
     # Grouped with the diverged runs, so that a seed twice in a condition is refused either way.
@@ -227,6 +246,7 @@ def make_report(
             ],
             "",
         ]
+    lines += online_section(directory, out)
     lines += closed_loop_section(directory, out)
     atomic_write_text(out / "report.md", "\n".join(lines))
     summary = [
