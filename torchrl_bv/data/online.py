@@ -51,7 +51,13 @@ from tensordict import TensorDictBase
 
 from torchrl_bv.data.keys import KEYS
 from torchrl_bv.data.splits import DEFAULT_FRACTIONS, DatasetSplits, split_by_episode
-from torchrl_bv.data.storage import DatasetMetadata, OfflineDataset, load_dataset, save_dataset
+from torchrl_bv.data.storage import (
+    DatasetMetadata,
+    OfflineDataset,
+    load_dataset,
+    save_dataset,
+    validate_transitions,
+)
 from torchrl_bv.names import ONLINE_METADATA
 
 __all__ = [
@@ -138,10 +144,14 @@ def append_episodes(
     The new episodes get the ids ``max + 1, max + 2, ...`` in their order; ``iteration``
     (JSON data, e.g. ``{"iteration": 3, ...}``) is recorded with ``first_episode``,
     ``episodes`` and ``transitions`` in the online record. The combined data are validated
-    against the environment's schema before anything is written.
+    against the environment's schema before anything is written
+    (:class:`~torchrl_bv.data.errors.DatasetSchemaError`,
+    :class:`~torchrl_bv.data.errors.DatasetValueError`: the dataset stays as it was).
     """
     old = dataset.data.to_tensordict()  # in memory: the files are replaced below
     new = episodes.to_tensordict()
+    schema = dataset.metadata.schema
+    validate_transitions(new, schema.fields(dataset.metadata.env_kwargs), path=dataset.path)
     ids = new.get(KEYS.episode)
     _, inverse = torch.unique_consecutive(ids, return_inverse=True)
     first = int(old.get(KEYS.episode).max()) + 1 if len(old) else 0
