@@ -128,7 +128,7 @@ def test_evaluate_predator_prey_reports_captures(cli, tmp_path, trained):
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("planner.name=ilqr", "planner.name: expected one of cem, mppi, got 'ilqr'."),
+        ("planner.name=ilqr", "planner.name: expected one of cem, mppi, cem_warm, got 'ilqr'."),
         ("planner.horizon=0", "planner.horizon: expected an integer >= 1, got 0."),
         ("planner.population=0", "planner.population: expected an integer >= 1, got 0."),
         ("planner.iterations=-1", "planner.iterations: expected an integer >= 1, got -1."),

@@ -90,7 +90,7 @@ def test_make_planner_checks_its_options():
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"name": "ilqr"}, "name: expected one of cem, mppi, got 'ilqr'."),
+        ({"name": "ilqr"}, "name: expected one of cem, mppi, cem_warm, got 'ilqr'."),
         ({"horizon": 0}, "horizon: expected an integer >= 1, got 0."),
         ({"population": 2.5}, "population: expected an integer >= 1, got 2.5."),
         ({"iterations": True}, "iterations: expected an integer >= 1, got True."),
