@@ -141,6 +141,7 @@ def test_resume_extends_a_finished_run_and_skips_it_otherwise(cli, tmp_path):
         (("planner.name=cem", "planner.action_repeat=2"), "planner.action_repeat: only"),
         (("mbrl.noise=2.0",), "mbrl.noise: a probability for discrete actions"),
         (("split.by=transition",), "split.by: mbrl splits whole episodes"),
+        (("+population.alpha=[0,1]",), "population: torchrl-bv mbrl trains one world model"),
     ],
 )
 def test_refusals_are_one_line_and_leave_nothing(cli, tmp_path, overrides, message):

@@ -96,11 +96,12 @@ def test_a_cvar_population_of_q(cli, tmp_path, datasets):
         ("population.alpha=[0.5,0.5]", "alpha=0.5 is given twice"),
         ("population.alpha=0.5", "population.alpha: expected a list of values in brackets"),
         ("population.alpha=[2]", "alpha must be in [0, 1]"),
+        ("population.alpha=[0,1] train.compile=true", "train.compile: populations train eagerly"),
     ],
 )
 def test_bad_populations_are_refused_in_one_line(cli, tmp_path, datasets, override, message):
     data = f"dataset.path={datasets['lunar_lander']}"
-    status, _, err = cli("train", *ARGS, data, override, "hydra.run.dir=pop")
+    status, _, err = cli("train", *ARGS, data, *override.split(), "hydra.run.dir=pop")
     lines = [line for line in err.splitlines() if line.strip()]
     assert status == 2 and len(lines) == 1 and message in lines[0], err
     assert not (tmp_path / "pop").exists()  # nothing left behind

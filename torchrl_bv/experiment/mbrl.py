@@ -117,6 +117,11 @@ def check_mbrl_config(cfg: DictConfig) -> None:
 
 def _validate(cfg: DictConfig) -> None:
     check_mbrl_config(cfg)
+    if cfg.get("population"):  # OnlineLoop plans with one model
+        raise ConfigError(
+            "population: torchrl-bv mbrl trains one world model; run one mbrl per "
+            "coefficient (e.g. a sweep over loss.alpha) instead."
+        )
     if cfg.mbrl.initial_size == 0:  # dataset.size follows it: unused, but train checks it
         cfg = copy.deepcopy(cfg)
         cfg.dataset.size = 1
