@@ -323,8 +323,9 @@ def worst_branch_recorder(loss, record: list[float]) -> None:
 
 def real_run(args: argparse.Namespace, spec: dict) -> dict:
     """Trains one grid or twin run and returns its summary (per-epoch curves included)."""
-    from torchrl_bv.meta import FixedAlphaTrainer, TwinMetaOptimizer, WeightedMeanWorst
+    from torchrl_bv.meta import TwinMetaOptimizer, WeightedMeanWorst
     from torchrl_bv.modules import GaussianWorldModel
+    from torchrl_bv.trainers import FixedAlphaTrainer
 
     seed = spec["seed"]
     splits = load_splits(args, seed)

@@ -40,9 +40,10 @@ import time
 import torch
 from tensordict import TensorDict
 
-from torchrl_bv.meta import FixedAlphaTrainer, OpenLoopNLL, TwinMetaOptimizer, WeightedMeanWorst
+from torchrl_bv.meta import OpenLoopNLL, TwinMetaOptimizer, WeightedMeanWorst
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss
+from torchrl_bv.trainers import FixedAlphaTrainer
 
 OBS, ACT, HIDDEN, BATCH, LR = 8, 2, 100, 64, 1e-4
 EPISODE = 200

@@ -1,4 +1,4 @@
-# torchrl-bv evaluate RUN_OR_SWEEP_DIR [planner=cem|mppi] [episodes=20] [key=value ...]
+# torchrl-bv evaluate RUN_OR_SWEEP_DIR [planner=cem|mppi|cem_warm] [episodes=20] [key=value ...]
 # Closed-loop episodes in the real environment with model-predictive control on each trained
 # world model (torchrl_bv.envs): results in evaluation.json beside each run's results.json,
 # read by `torchrl-bv report`. Resumable per episode; episode i uses seed + i for every model.
@@ -28,7 +28,7 @@ hydra:
       torchrl-bv evaluate: closed-loop MPC episodes with every trained model of a run or sweep (docs/usage.md, section 5).
       Example: torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 yardsticks=[heuristic,random]
     footer: |-            # last lines of the help
-      Keys of interest: planner=cem|mppi, planner.horizon, planner.population, planner.iterations, planner.elites,
+      Keys of interest: planner=cem|mppi|cem_warm, planner.horizon, planner.population, planner.iterations, planner.elites,
       planner.particles, planner.risk_q,
       episodes, seed, max_steps, sample, yardsticks, include_diverged, overwrite. Run it again to continue.
   job:

@@ -11,7 +11,7 @@ defaults:
   - model: ${env}         # world model, the one of the environment by default
   - method: spmo_mo       # loss family and meta-optimisation of alpha (set by the recipe)
   - recipe: lunar_lander/spmo_mo  # environment x method, e.g. recipe=predator_prey/mean
-  - meta_objective: weighted      # what alpha is meta-optimised for: weighted | open_loop
+  - meta_objective: weighted      # what alpha is meta-optimised for: weighted | open_loop | open_loop_error | closed_loop
   - profile: reference    # budget: reference (200 epochs) | quick (README) | smoke (tests)
   - study: custom        # preset sweep grid of `torchrl-bv sweep`, e.g. study=lunar_lander_weighted
 
@@ -60,7 +60,7 @@ train:
   drop_last: false        # drop the incomplete last mini-batch of an epoch
   progress: true          # show a tqdm progress bar
   compile: false          # true: every mini-batch's step (model, loss, backward, t-Adam) as one torch.compile'd
-                          # graph, compiled once per run: ~2.5x faster epochs on CPU after 10-60 s of compiling
+                          # graph, compiled once per run: epochs in 0.42-0.49x the time on CPU after 10-60 s of compiling
                           # (benchmarks/README.md), equal to eager within 1e-4 but not bitwise; false by
                           # default so that runs stay bitwise those of the reference study (and smoke runs
                           # do not pay the compilation); falls back to eager (one log line) if it fails

@@ -40,9 +40,11 @@ NOT_THE_EXPERIMENT: tuple[str, ...] = (
     "dataset.keyboard",  # the window of `collect ... operator=keyboard`, unused by train
     "val_objectives",  # extra validation scores, logged only (own seeds, no training effect)
     "population",  # {} in every run (a population's members record their own loss values)
+    "logger",  # loggers beside the CSV one, which every run writes: the numbers are the same
 )
-# There is no logger choice in the config (the CSV logger is fixed) and no output path: the
-# run directory is Hydra's, outside config.yaml. ``split.seed`` follows ``seed`` unless
+# ``device`` and ``train.compile`` are part of the experiment (their arithmetic is not
+# bitwise the CPU's, eager's). There is no output path: the run directory is Hydra's,
+# outside config.yaml. ``split.seed`` follows ``seed`` unless
 # overridden: it is left out when equal to the run's seed. Keys the run does not use are
 # left out too: ``meta.*`` of a fixed-alpha run, and of a meta-optimised run the loss
 # coefficients its meta-policy draws (``loss.alpha``, or the names of ``meta.policy.ranges``).

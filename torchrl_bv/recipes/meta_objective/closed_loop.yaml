@@ -15,7 +15,7 @@ sample: false             # imagine with samples of the predicted Gaussian (true
 operator: ${dataset.operator}      # the scripted partner of the planner (predator-prey's prey): the data's
 env_kwargs: ${dataset.env_kwargs}  # the run's world options: non-default ones are refused (reward layout)
 planner:                  # the MPC planner (recipes/planner/cem.yaml with a smaller population)
-  name: cem               # cem | mppi
+  name: cem               # cem | mppi | cem_warm
   horizon: 10             # imagined steps per candidate plan
   population: 50          # candidate plans per iteration, rolled out as one batch
   iterations: 3           # refits of the Gaussian over action sequences: 3 x 10 = 30 model calls per real step

@@ -1,6 +1,6 @@
 # torchrl's CEMPlanner (cross-entropy method) on the world model as a torchrl environment.
 # Defaults sized for a CPU: 3 x 10 = 30 batched model calls per real step (about 30 ms here).
-name: cem                 # cem | mppi
+name: cem                 # cem | mppi | cem_warm
 horizon: 10               # imagined steps per candidate plan (torchrl planning_horizon)
 population: 100           # candidate plans per iteration, rolled out as one batch (num_candidates)
 iterations: 3             # refits of the Gaussian over action sequences (optim_steps)

@@ -1,6 +1,6 @@
 # torchrl's MPPIPlanner on the world model as a torchrl environment; the "advantage" of a
 # candidate is its return over the horizon (torchrl_bv.envs.PlannedReturn, no value network).
-name: mppi                # cem | mppi
+name: mppi                # cem | mppi | cem_warm
 horizon: 10               # imagined steps per candidate plan (torchrl planning_horizon)
 population: 100           # candidate plans per iteration, rolled out as one batch (num_candidates)
 iterations: 3             # refits of the Gaussian over action sequences (optim_steps)
