@@ -61,7 +61,7 @@ USAGE = f"""usage: {PROG} {{collect,train,sweep,tune,evaluate,mbrl,report}} [ARG
                                 fixed-alpha run per trial (needs torchrl_bv[optuna])
   report DIR [--out OUT]        figures and tables of a run or sweep directory
   evaluate DIR [key=value ...]  closed-loop episodes with MPC on every trained model of DIR
-                                (planner=cem|mppi|cem_warm, episodes=N, yardsticks=[heuristic,random])
+                                (planner=cem|mppi|cem_warm, episodes=N, yardsticks=[...])
   mbrl [RUN_DIR] [key=value ...]
                                 online model-based RL: MPC episodes, append, train on
                                 (mbrl.iterations=N, mbrl.episodes=M, mbrl.epochs=E)
