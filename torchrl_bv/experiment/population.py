@@ -34,7 +34,6 @@ line naming them and exit status 3 (in a sweep: a log line).
 from __future__ import annotations
 
 import logging
-import math
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -389,18 +388,17 @@ def _write_results(
         else:
             divergence = check_divergence(model, splits.validation, own, test)
         results = {
-            "test": {k: v if v is None or math.isfinite(v) else None for k, v in test.items()},
-            "divergence": divergence,
-            "env": cfg.env,
-            "method": cfg.method.label,
-            "seed": int(cfg.seed),
-            "epochs": int(cfg.train.epochs),
-            "split_sizes": {k: len(getattr(splits, k)) for k in ("train", "validation", "test")},
-            "dataset": str(dataset.path),
-            "train_seconds": seconds / len(names),
-            "device": str(device),
-            "final_hyperparameters": trainer.member_coefficients(index),
-            "test_shift": single._test_shifts(test, c),
+            **single.results_record(
+                cfg,
+                splits,
+                dataset,
+                device,
+                test,
+                divergence,
+                train_seconds=seconds / len(names),
+                final_hyperparameters=trainer.member_coefficients(index),
+                test_shift=single._test_shifts(test, c),
+            ),
             POPULATION_KEY: {
                 "members": list(names),
                 "train_seconds": seconds,

@@ -331,20 +331,17 @@ def _train_locked(
         },
     )
     divergence = check_divergence(model, splits.validation, history, test)
-    results = {
-        "test": {k: v if v is None or math.isfinite(v) else None for k, v in test.items()},
-        "divergence": divergence,
-        "env": cfg.env,
-        "method": cfg.method.label,
-        "seed": int(cfg.seed),
-        "epochs": int(cfg.train.epochs),
-        "split_sizes": {k: len(getattr(splits, k)) for k in ("train", "validation", "test")},
-        "dataset": str(dataset.path),
-        "train_seconds": time.perf_counter() - start,
-        "device": str(device),
-        "final_hyperparameters": final_hyperparameters(components["trainer"]),
-        "test_shift": _test_shifts(test, components),
-    }
+    results = results_record(
+        cfg,
+        splits,
+        dataset,
+        device,
+        test,
+        divergence,
+        train_seconds=time.perf_counter() - start,
+        final_hyperparameters=final_hyperparameters(components["trainer"]),
+        test_shift=_test_shifts(test, components),
+    )
     continued = run_dir.read_config().get(CONTINUED_KEY)
     if continued:
         results[CONTINUED_KEY] = OmegaConf.to_container(continued)
@@ -403,6 +400,35 @@ def _objective_of(key: str, components: dict[str, Any]) -> Any:
     if key == TEST_META_OBJECTIVE:
         return components["meta_objective"]
     return components["val_objectives"].get(key[len(TEST_META_OBJECTIVE) + 1 :])
+
+
+def results_record(
+    cfg: DictConfig,
+    splits: Any,
+    dataset: Any,
+    device: Any,
+    test: dict[str, float | None],
+    divergence: dict[str, Any],
+    *,
+    train_seconds: float,
+    final_hyperparameters: dict[str, Any],
+    test_shift: dict[str, str],
+) -> dict[str, Any]:
+    """The entries of a run's ``results.json`` (a single run's, or a population member's)."""
+    return {
+        "test": {k: v if v is None or math.isfinite(v) else None for k, v in test.items()},
+        "divergence": divergence,
+        "env": cfg.env,
+        "method": cfg.method.label,
+        "seed": int(cfg.seed),
+        "epochs": int(cfg.train.epochs),
+        "split_sizes": {k: len(getattr(splits, k)) for k in ("train", "validation", "test")},
+        "dataset": str(dataset.path),
+        "train_seconds": train_seconds,
+        "device": str(device),
+        "final_hyperparameters": final_hyperparameters,
+        "test_shift": test_shift,
+    }
 
 
 def _test_shifts(test: dict[str, Any], components: dict[str, Any]) -> dict[str, str | None]:
