@@ -35,7 +35,7 @@ import dataclasses
 import functools
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -201,6 +201,39 @@ def _single_threaded():
         torch.set_num_threads(threads)
 
 
+@contextlib.contextmanager
+def collector_batches(
+    env: EnvBase,
+    policy: TensorDictModuleBase,
+    *,
+    frames_per_batch: int,
+    keys: list | None = None,
+) -> Iterator[Iterator[TensorDictBase]]:
+    """The batches of a torchrl ``Collector`` on ``env``, shut down when the block ends.
+
+    Each batch holds ``keys`` (all when ``None``) with a leading env dimension (``[1, T]``
+    for an unbatched env), ready to be concatenated along time.
+    """
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        auto_register_policy_transforms=False,
+    )
+
+    def batches() -> Iterator[TensorDictBase]:
+        for batch in collector:
+            if keys is not None:
+                batch = batch.select(*keys)
+            yield batch.unsqueeze(0) if env.batch_size == () else batch
+
+    try:
+        yield batches()
+    finally:
+        collector.shutdown()
+
+
 def _collect_whole_episodes(
     env: EnvBase,
     policy: TensorDictModuleBase,
@@ -213,21 +246,14 @@ def _collect_whole_episodes(
 ) -> TensorDictBase:
     """Run a torchrl ``Collector`` until complete episodes hold ``size`` transitions."""
     # the env already carries what the policy needs (InitTracker and primer when stateful)
-    with _single_threaded():
-        collector = Collector(
-            env,
-            policy,
-            frames_per_batch=frames_per_batch,
-            total_frames=-1,
-            auto_register_policy_transforms=False,
-        )
+    with (
+        _single_threaded(),
+        collector_batches(env, policy, frames_per_batch=frames_per_batch, keys=keys) as batches,
+    ):
         pieces = []
         bar = tqdm(total=size, desc=desc, unit="transition", unit_scale=True, disable=not progress)
         try:
-            for batch in collector:
-                batch = batch.select(*keys)
-                if env.batch_size == ():
-                    batch = batch.unsqueeze(0)
+            for batch in batches:
                 pieces.append(batch)
                 done = torch.cat([p.get(KEYS.next_done) for p in pieces], 1).squeeze(-1)
                 complete = complete_transitions(done)
@@ -236,7 +262,6 @@ def _collect_whole_episodes(
                     break
         finally:
             bar.close()
-            collector.shutdown()
     rollout = torch.cat(pieces, 1) if len(pieces) > 1 else pieces[0]
     return whole_episodes(rollout, size=size)
 

@@ -81,12 +81,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import NestedKey
-from torchrl.collectors import Collector
 from torchrl.data import Categorical, OneHot
 from torchrl.envs import Compose, EnvBase, InitTracker, StepCounter, TransformedEnv
 from tqdm.auto import tqdm
 
 from torchrl_bv._checks import is_int, is_real
+from torchrl_bv.data.collect import collector_batches
 from torchrl_bv.data.episodes import whole_episodes
 from torchrl_bv.data.keys import KEYS
 from torchrl_bv.data.online import append_episodes, online_record, online_splits
@@ -164,26 +164,13 @@ def collect_episodes(
     """
     if not is_int(episodes) or episodes < 1:
         raise ValueError(f"episodes: expected an integer >= 1, got {episodes!r}")
-    collector = Collector(
-        env,
-        policy,
-        frames_per_batch=frames_per_batch,
-        total_frames=-1,
-        auto_register_policy_transforms=False,
-    )
     pieces, ended = [], 0
-    try:
-        for batch in collector:
-            if keys is not None:
-                batch = batch.select(*keys)
-            if env.batch_size == ():
-                batch = batch.unsqueeze(0)
+    with collector_batches(env, policy, frames_per_batch=frames_per_batch, keys=keys) as batches:
+        for batch in batches:
             pieces.append(batch)
             ended += int(batch.get(KEYS.next_done).sum())
             if ended >= episodes:
                 break
-    finally:
-        collector.shutdown()
     rollout = torch.cat(pieces, 1) if len(pieces) > 1 else pieces[0]
     data = whole_episodes(rollout)
     return data[data.get(KEYS.episode) < episodes]
