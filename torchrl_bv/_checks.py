@@ -28,7 +28,18 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["check_int", "check_real", "expected_int", "expected_real", "is_int", "is_real"]
+__all__ = [
+    "SEED_MAX",
+    "check_int",
+    "check_real",
+    "expected_int",
+    "expected_real",
+    "is_int",
+    "is_real",
+]
+
+# torch.manual_seed takes [-2**63, 2**64); gymnasium refuses negative seeds.
+SEED_MAX = 2**64 - 1
 
 
 def is_int(x: Any) -> bool:

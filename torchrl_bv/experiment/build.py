@@ -22,7 +22,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_bv._checks import check_int, check_real, is_int, is_real
+from torchrl_bv._checks import SEED_MAX, check_int, check_real, is_int, is_real
 from torchrl_bv.environments import ENV_NAMES
 from torchrl_bv.experiment.errors import ConfigError
 
@@ -121,8 +121,6 @@ def _check(check: Any, key: str, value: Any, **bounds: Any) -> None:
         raise ConfigError(f"{err}.") from None
 
 
-# torch.manual_seed takes [-2**63, 2**64); gymnasium refuses negative seeds.
-SEED_MAX = 2**64 - 1
 SEED_KEYS = ("seed", "split.seed", "dataset.seed")
 
 

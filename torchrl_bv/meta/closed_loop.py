@@ -44,6 +44,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from torchrl_bv._checks import SEED_MAX, is_int
 from torchrl_bv.environments import Environment, get_environment
 from torchrl_bv.names import LOG_KEYS
 
@@ -58,11 +59,6 @@ DEFAULT_PLANNER: dict[str, Any] = {
     "iterations": 3,
     "elites": 5,
 }
-_SEED_MAX = 2**64 - 1  # torch.manual_seed takes seeds below 2**64; gymnasium no negative ones
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _planner_options(planner: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -129,11 +125,11 @@ def check_closed_loop_options(
             "(torchrl_bv.environments), so a model cannot plan in it; closed-loop "
             "meta-objectives need one."
         )
-    if not _is_int(episodes) or episodes < 1:
+    if not is_int(episodes) or episodes < 1:
         raise ValueError(f"episodes: expected an integer >= 1, got {episodes!r}.")
-    if not _is_int(seed) or not 0 <= seed <= _SEED_MAX:
+    if not is_int(seed) or not 0 <= seed <= SEED_MAX:
         raise ValueError(f"seed: expected an integer in [0, 2**64 - 1], got {seed!r}.")
-    if max_steps is not None and (not _is_int(max_steps) or max_steps < 1):
+    if max_steps is not None and (not is_int(max_steps) or max_steps < 1):
         raise ValueError(f"max_steps: expected null or an integer >= 1, got {max_steps!r}.")
     metrics = [m.key for m in environment.metrics]
     if score not in metrics:
@@ -278,7 +274,7 @@ class ClosedLoopScore:
     # ------------------------------------------------------------------ rounds
     def begin_round(self, index: int) -> None:
         """Meta round ``index`` begins: the following calls fly its episodes."""
-        if not _is_int(index) or index < 0:
+        if not is_int(index) or index < 0:
             raise ValueError(f"index: expected an integer >= 0, got {index!r}")
         self.round = index
 
@@ -290,7 +286,7 @@ class ClosedLoopScore:
         """
         index = self.round if index is None else index
         first = self.seed + index * self.episodes
-        if first + self.episodes - 1 > _SEED_MAX:
+        if first + self.episodes - 1 > SEED_MAX:
             raise ValueError(
                 f"seed: round {index}'s episode seeds exceed 2**64 - 1; lower the seed."
             )
