@@ -41,7 +41,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
-from torchrl_bv._checks import is_int
+from torchrl_bv._checks import check_int, is_int
 from torchrl_bv.environments import YARDSTICKS, Environment, get_environment
 from torchrl_bv.experiment.build import SEED_MAX, build
 from torchrl_bv.experiment.device import resolve_device
@@ -71,10 +71,10 @@ _NOT_AVERAGED = ("episode", "seed")
 
 # ------------------------------------------------------------------ configuration
 def _int_at_least(cfg: DictConfig, key: str, low: int) -> int:
-    value = OmegaConf.select(cfg, key)
-    if not is_int(value) or value < low:
-        raise ConfigError(f"{key}: expected an integer >= {low}, got {value!r}.")
-    return value
+    try:
+        return check_int(key, OmegaConf.select(cfg, key), low=low)
+    except ValueError as err:
+        raise ConfigError(f"{err}.") from None
 
 
 def check_evaluate_config(cfg: DictConfig) -> None:
