@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Which offline objective predicts control (issue #18): trains, per environment, a grid over
-# fixed alpha (SPMO) and the four methods Mean, Worst, IDMO+MO, SPMO+MO (study preset
+# fixed alpha (SPMO, each seed's grid trained as one population: population.alpha=[...]) and
+# the four methods Mean, Worst, IDMO+MO, SPMO+MO (study preset
 # <env>_control: every run tracks every offline objective, results.json holds each one on
 # the test split as meta_objective_<name>), then flies closed-loop MPC episodes with every
 # model (torchrl-bv evaluate, evaluation.json beside each results.json). Resumable: a rerun
@@ -66,14 +67,14 @@ evaluate() {  # every finished run below $1, JOBS at a time, then the yardsticks
 for part in $PARTS; do
   case $part in
   ll)
-    sweep "$OUT/ll/grid" study=lunar_lander_control recipe=lunar_lander/spmo "loss.alpha=$GRID" \
+    sweep "$OUT/ll/grid" study=lunar_lander_control recipe=lunar_lander/spmo "population.alpha=[$GRID]" \
       "${LL[@]}"
     sweep "$OUT/ll/methods" study=lunar_lander_control "${LL[@]}"
     evaluate "$OUT/ll" "max_steps=$LL_MAX_STEPS"
     ;;
   pp)
     sweep "$OUT/pp/grid" study=predator_prey_control recipe=predator_prey/spmo \
-      "loss.alpha=$GRID" "${PP[@]}"
+      "population.alpha=[$GRID]" "${PP[@]}"
     sweep "$OUT/pp/methods" study=predator_prey_control "${PP[@]}"
     evaluate "$OUT/pp"
     ;;
