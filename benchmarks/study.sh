@@ -2,14 +2,31 @@
 # The reference study at this machine's scale (docs/results.md): every sweep in order, each
 # resumable (a rerun skips finished runs and resumes killed ones from their checkpoints).
 #
-#   bash benchmarks/study.sh OUT_DIR [PART ...]   # PART: ll pp lr optuna (default: all four)
+#   bash benchmarks/study.sh OUT_DIR [PART ...]   # PART: ll pp lr optuna (default: all four), paper
 #
 # JOBS (default 2, one per core of a 2-core machine) runs go at once; SEEDS/GRID_SEEDS set
 # how many seeds the w-grids and the other conditions get. The alpha grids (ll_grid, pp_grid)
 # run as populations: one job per seed trains every alpha as one stacked model
 # (population.alpha=[...], see docs/usage.md), writing one run directory per alpha.
+#
+# PART paper is the study at the paper's scale (the recipes' defaults: LunarLander 70,394
+# transitions, predator-prey 30,000 steps, 200 epochs), PAPER_LL_SEEDS (5) and PAPER_PP_SEEDS
+# (3) seeds, every cell on the same seeds so that methods compare paired by seed:
+#   weighted   IDMO+MO, SPMO+MO at w = 0, 0.5, 1 (eq. 17, utopia-shifted: the paper's form)
+#   grid       the fixed-alpha grids of SPMO and IDMO, alpha = 0, 0.1, ..., 1, one population
+#              per seed and loss
+#   open_loop  Mean, Worst, IDMO+MO, SPMO+MO with eq. 18 at H = 1 and 10
+#   raw_w      IDMO+MO, SPMO+MO at w = 0.5 with shift=none (the raw NLL)
+#   raw_h10    IDMO+MO, SPMO+MO at H = 10 with shift=none
+# then the closed-loop columns: EPISODES (20) CEM episodes with every final model
+# (LunarLander capped at LL_MAX_STEPS, 400, steps), as study_control.sh does. Every cell is
+# its own sweep directory under OUT_DIR/paper/<env>/, so that finished cells can be committed
+# while later ones run. PAPER_EXTRA adds train overrides to every cell; a smoke of the chain:
+#
+#   PAPER_LL_SEEDS=1 PAPER_PP_SEEDS=1 EPISODES=1 LL_MAX_STEPS=20 \
+#     PAPER_EXTRA="profile=smoke dataset.size=1500 train.epochs=1" bash benchmarks/study.sh /tmp/p paper
 set -euo pipefail
-OUT=${1:?usage: study.sh OUT_DIR [ll pp lr optuna]}
+OUT=${1:?usage: study.sh OUT_DIR [ll pp lr optuna paper]}
 shift
 PARTS=${*:-ll pp lr optuna}
 JOBS=${JOBS:-2}
@@ -17,6 +34,26 @@ W_SEEDS=${W_SEEDS:-5}     # seeds of the alpha-versus-w grids (95% CIs)
 SEEDS=${SEEDS:-3}         # seeds of every other condition
 LL=(dataset.size=20000 train.epochs=60)   # LunarLander: transitions, epochs
 PP=(dataset.size=10000 train.epochs=20)   # predator-prey: environment steps, epochs
+EPISODES=${EPISODES:-20}
+LL_MAX_STEPS=${LL_MAX_STEPS:-400}
+EVAL_MORE=()
+# shellcheck source=benchmarks/evaluate_runs.sh
+source "$(dirname "$0")/evaluate_runs.sh"
+
+paper_cells() {  # paper_cells ENV SEEDS: the five cells of one environment at the recipes' scale
+  local env=$1 seeds=$2
+  local mo="recipe=$env/idmo_mo,$env/spmo_mo"
+  local -a more=("seed=range($seeds)")
+  read -r -a extra <<< "${PAPER_EXTRA:-}"
+  more+=("${extra[@]}")
+  sweep "paper/$env/weighted" "study=${env}_weighted" "$mo" 'meta_objective.w=0,0.5,1' "${more[@]}"
+  sweep "paper/$env/grid" "study=${env}_alpha_grid" "recipe=$env/spmo,$env/idmo" "${more[@]}"
+  sweep "paper/$env/open_loop" "study=${env}_open_loop" "${more[@]}"
+  sweep "paper/$env/raw_w" "study=${env}_weighted" "$mo" meta_objective.w=0.5 \
+    meta_objective.shift=none "${more[@]}"
+  sweep "paper/$env/raw_h10" "study=${env}_open_loop" "$mo" meta_objective.horizon=10 \
+    meta_objective.shift=none "${more[@]}"
+}
 
 sweep() {
   local name=$1
@@ -60,6 +97,12 @@ for part in $PARTS; do
       fi
     done
     wait
+    ;;
+  paper)
+    paper_cells lunar_lander "${PAPER_LL_SEEDS:-5}"
+    paper_cells predator_prey "${PAPER_PP_SEEDS:-3}"
+    evaluate_runs "$OUT/paper/lunar_lander" "max_steps=$LL_MAX_STEPS"
+    evaluate_runs "$OUT/paper/predator_prey"
     ;;
   *)
     echo "unknown part $part" >&2

@@ -51,18 +51,8 @@ sweep() {
     train.progress=false "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$dir"
 }
 
-evaluate() {  # every finished run below $1, JOBS at a time, then the yardsticks once
-  local dir=$1
-  shift
-  echo "== evaluate $dir: $*"
-  find "$dir" -name results.json -not -path '*/.hydra/*' -printf '%h\n' | sort |
-    xargs -r -P "$JOBS" -I{} sh -c 'torchrl-bv evaluate "$0" "$@" || echo "not evaluated: $0"' \
-      {} "$@" include_diverged=true progress=false threads=1 "episodes=$EPISODES" \
-      "${EVAL_MORE[@]}" 'yardsticks=[]'
-  # the runs are done (each is skipped); the same episodes without a model
-  torchrl-bv evaluate "$dir" "$@" include_diverged=true progress=false threads=1 \
-    "episodes=$EPISODES" "${EVAL_MORE[@]}" 'yardsticks=[heuristic,random]'
-}
+# shellcheck source=benchmarks/evaluate_runs.sh
+source "$(dirname "$0")/evaluate_runs.sh"
 
 for part in $PARTS; do
   case $part in
@@ -70,13 +60,13 @@ for part in $PARTS; do
     sweep "$OUT/ll/grid" study=lunar_lander_control recipe=lunar_lander/spmo "population.alpha=[$GRID]" \
       "${LL[@]}"
     sweep "$OUT/ll/methods" study=lunar_lander_control "${LL[@]}"
-    evaluate "$OUT/ll" "max_steps=$LL_MAX_STEPS"
+    evaluate_runs "$OUT/ll" "max_steps=$LL_MAX_STEPS"
     ;;
   pp)
     sweep "$OUT/pp/grid" study=predator_prey_control recipe=predator_prey/spmo \
       "population.alpha=[$GRID]" "${PP[@]}"
     sweep "$OUT/pp/methods" study=predator_prey_control "${PP[@]}"
-    evaluate "$OUT/pp"
+    evaluate_runs "$OUT/pp"
     ;;
   *)
     echo "unknown part $part (expected ll or pp)" >&2
