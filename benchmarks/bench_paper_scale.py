@@ -668,9 +668,11 @@ def closed_loop_rows(study: EnvStudy, cells: Sequence[dict[str, Any]]) -> list[d
     grid_records = {r.path: r for r in records.get(GRID_CELL, [])}
     rows = []
     for cell in CELLS:
-        if cell.directory == GRID_CELL or not records.get(cell.directory):
+        if cell.directory == GRID_CELL:
             continue
-        groups = group_evaluations([r for r in records[cell.directory] if r.env == study.env])
+        groups = group_evaluations(
+            [r for r in records.get(cell.directory, []) if r.env == study.env]
+        )
         chosen = []
         for entry in cells:
             if entry["cell"] != cell.directory or "seeds" not in entry:
