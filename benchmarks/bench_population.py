@@ -12,11 +12,17 @@ each, ``--repeats`` times, the order rotated each round) and the printed numbers
 less disturbed estimate) to the single model's, plus the ratio per member (T separate runs
 cost T). Target: the 11-member population's epoch <= 3.5 x one single-model epoch.
 
+``--tracked`` adds the alpha-grid study's tracked objectives (``val_objectives`` of
+``recipes/study/lunar_lander_alpha_grid.yaml``: eq. 17 at w = 0 and 1, the open-loop NLL
+at H = 1 and 10 on 256 windows), scored every epoch by every member, as the study's
+grids do. A population scores them (and ``val_meta`` and the validation statistics) for
+all members in one stacked pass.
+
 The default run (``--train 8000 --val 2400 --repeats 5``) takes about a minute on
 one CPU core; ``--device cuda`` runs everything on a GPU.
 
 Run: ``python benchmarks/bench_population.py [--sizes 2 5 11 21] [--repeats 5]
-[--train 8000] [--val 2400] [--device cpu|cuda] [--threads 1]``
+[--train 8000] [--val 2400] [--tracked] [--device cpu|cuda] [--threads 1]``
 """
 
 from __future__ import annotations
@@ -28,12 +34,13 @@ import time
 import torch
 from tensordict import TensorDict
 
-from torchrl_bv.meta import WeightedMeanWorst
+from torchrl_bv.meta import OpenLoopNLL, WeightedMeanWorst
 from torchrl_bv.modules import GaussianWorldModel
 from torchrl_bv.objectives import SPMOLoss
 from torchrl_bv.trainers import FixedAlphaTrainer, PopulationTrainer
 
 OBS, ACT, HIDDEN, BATCH, LR = 8, 2, 100, 64, 1e-4
+EPISODE = 200
 
 
 def make_data(n: int, seed: int) -> TensorDict:
@@ -47,21 +54,34 @@ def make_data(n: int, seed: int) -> TensorDict:
         observation=obs,
         action=act,
         next=TensorDict(observation=nxt, batch_size=[n]),
+        episode=torch.arange(n) // EPISODE,  # episode ids for the open-loop windows
+        step=torch.arange(n) % EPISODE,
         batch_size=[n],
     )
 
 
-def make_trainer(size: int, train: TensorDict, device: torch.device):
+def tracked() -> dict[str, WeightedMeanWorst | OpenLoopNLL]:
+    """The alpha-grid study's ``val_objectives`` (recipes/study/*_alpha_grid.yaml)."""
+    return {
+        "w0": WeightedMeanWorst(0.0),
+        "w1": WeightedMeanWorst(1.0),
+        "h1": OpenLoopNLL(1, num_sequences=256),
+        "h10": OpenLoopNLL(10, num_sequences=256),
+    }
+
+
+def make_trainer(size: int, train: TensorDict, device: torch.device, with_tracked: bool):
     torch.manual_seed(0)
     model = GaussianWorldModel(OBS, ACT, hidden_sizes=(HIDDEN,) * 3).fit_normalizer(train)
     model.to(device)
     meta = WeightedMeanWorst(0.5)
+    options = {"lr": LR, "batch_size": BATCH, "val_objectives": tracked() if with_tracked else None}
     if size == 0:
         loss = SPMOLoss(model, alpha=0.5).to(device)
-        return FixedAlphaTrainer(loss, meta, lr=LR, batch_size=BATCH)
+        return FixedAlphaTrainer(loss, meta, **options)
     alphas = [i / max(size - 1, 1) for i in range(size)]
     loss = SPMOLoss(model).to(device)
-    return PopulationTrainer(loss, {"alpha": alphas}, meta, lr=LR, batch_size=BATCH)
+    return PopulationTrainer(loss, {"alpha": alphas}, meta, **options)
 
 
 def main() -> None:
@@ -70,6 +90,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--train", type=int, default=8000, help="training transitions")
     parser.add_argument("--val", type=int, default=2400, help="validation transitions")
+    parser.add_argument("--tracked", action="store_true", help="the study's val_objectives")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
     ns = parser.parse_args()
@@ -77,7 +98,7 @@ def main() -> None:
     device = torch.device(ns.device)
     train, val = make_data(ns.train, 0).to(device), make_data(ns.val, 1).to(device)
     configs = [0, *ns.sizes]  # 0: the single model
-    trainers = {size: make_trainer(size, train, device) for size in configs}
+    trainers = {size: make_trainer(size, train, device, ns.tracked) for size in configs}
     for trainer in trainers.values():  # warm-up epoch (allocations, first kernels)
         trainer.train_epoch(train, val)
     times: dict[int, list[float]] = {size: [] for size in configs}
@@ -95,6 +116,7 @@ def main() -> None:
     print(
         f"{ns.train} training / {ns.val} validation transitions, batch {BATCH}, "
         f"3x{HIDDEN} model, {device}, {ns.threads} thread(s), {ns.repeats} interleaved epochs"
+        + (", the study's tracked objectives" if ns.tracked else "")
     )
     print("T  | epoch / single epoch (median, min) | per member (median) | target")
     for size in ns.sizes:

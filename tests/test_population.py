@@ -14,7 +14,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_bv.meta import WeightedMeanWorst
+from torchrl_bv.meta import OpenLoopError, OpenLoopNLL, WeightedMeanWorst
 from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import CVaRNLLLoss, IDMOLoss, MeanNLLLoss, SPMOLoss
 from torchrl_bv.trainers import (
@@ -108,6 +108,64 @@ def test_a_vmapped_population_equals_its_separate_runs():
                 assert got[key] == pytest.approx(want[key], rel=RTOL, abs=RTOL, nan_ok=True), key
 
 
+def episodes(td, length=50):
+    """``td`` with ``episode``/``step`` keys: consecutive rows as episodes (for windows)."""
+    n = td.shape[0]
+    td = td.clone()
+    td["episode"], td["step"] = torch.arange(n) // length, torch.arange(n) % length
+    return td
+
+
+def tracked_objectives(plain=True):
+    objectives = {
+        "w0": WeightedMeanWorst(0.0),
+        "w1": WeightedMeanWorst(1.0, batch_size=64),  # another chunking: its own pass
+        "h3": OpenLoopNLL(3, num_sequences=40, seed=2),
+        "e2": OpenLoopError(2, batch_size=16),
+    }
+    if plain:  # not stackable: scored member by member
+        objectives["plain"] = lambda m, d: float(-m.agent_log_prob(d).mean())
+    return objectives
+
+
+def test_tracked_objectives_of_every_member_equal_its_separate_run(monkeypatch):
+    # val_meta, the validation statistics and the package's objectives are scored on the
+    # stacked model in one pass for all members; a plain function member by member.
+    val = episodes(VAL)
+    trainer = population(SPMOLoss, {"alpha": [0.0, 0.4, 1.0]}, val_objectives=tracked_objectives())
+    loads = []
+    original = trainer.learners.load_into_model
+    monkeypatch.setattr(
+        trainer.learners, "load_into_model", lambda i: (loads.append(i), original(i))
+    )
+    stats = [trainer.split_stats(trainer.train_epoch(TRAIN, val)) for _ in range(2)]
+    assert loads == [0, 1, 2, 0] * 2  # the plain function's members, then member 0 kept
+    for alpha in (0.0, 0.4, 1.0):
+        reference = FixedAlphaTrainer(
+            SPMOLoss(model(), alpha=alpha),
+            WeightedMeanWorst(0.5),
+            lr=1e-3,
+            seed=5,
+            val_objectives=tracked_objectives(),
+        )
+        for epoch in range(2):
+            want = reference.train_epoch(TRAIN, val)
+            got = stats[epoch][f"alpha={alpha:g}"]
+            assert list(got) == list(want)  # the same statistics, in the same order
+            for key in want:
+                assert got[key] == pytest.approx(want[key], rel=RTOL, abs=RTOL), key
+    only_stacked = population(
+        SPMOLoss, {"alpha": [0.0, 1.0]}, val_objectives=tracked_objectives(False)
+    )
+    loads.clear()
+    original = only_stacked.learners.load_into_model
+    monkeypatch.setattr(
+        only_stacked.learners, "load_into_model", lambda i: (loads.append(i), original(i))
+    )
+    only_stacked.train_epoch(TRAIN, val)
+    assert loads == [0]  # no member loaded to be scored: only the kept first one
+
+
 def test_members_start_equal_and_end_with_their_own_weights():
     trainer = population(SPMOLoss, {"alpha": [0.0, 1.0]})
     reference = FixedAlphaTrainer(SPMOLoss(model(), alpha=1.0), lr=1e-3, seed=5)
@@ -143,12 +201,23 @@ def test_a_multi_group_population_equals_its_separate_runs():
         }
 
     data = TensorDict({**group((2,), "a"), **group((1,), "b")}, batch_size=[n])
+    data["a", "mask"] = torch.rand(n, 2, generator=g) > 0.2  # padded agents of group a
+    data = episodes(data, 32)
     trainer = PopulationTrainer(
-        IDMOLoss(groups().fit_normalizer(data)), {"alpha": [0.0, 1.0]}, lr=1e-3
+        IDMOLoss(groups().fit_normalizer(data)),
+        {"alpha": [0.0, 1.0]},
+        WeightedMeanWorst(0.5),
+        lr=1e-3,
+        val_objectives=tracked_objectives(False),
     )
     stats = [trainer.split_stats(trainer.train_epoch(data, data)) for _ in range(2)]
     for alpha in (0.0, 1.0):
-        single = FixedAlphaTrainer(IDMOLoss(groups().fit_normalizer(data), alpha=alpha), lr=1e-3)
+        single = FixedAlphaTrainer(
+            IDMOLoss(groups().fit_normalizer(data), alpha=alpha),
+            WeightedMeanWorst(0.5),
+            lr=1e-3,
+            val_objectives=tracked_objectives(False),
+        )
         for epoch in range(2):
             want = single.train_epoch(data, data)
             got = stats[epoch][f"alpha={alpha:g}"]

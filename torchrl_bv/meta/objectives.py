@@ -235,7 +235,12 @@ class WeightedMeanWorst:
     def _columns(
         self, world_model: nn.Module, data: TensorDictBase
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, worst, best, count = _column_statistics(world_model, data, self.batch_size)
+        return self._from_statistics(*_column_statistics(world_model, data, self.batch_size))
+
+    def _from_statistics(
+        self, mean: torch.Tensor, worst: torch.Tensor, best: torch.Tensor, count: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(values, count)`` per column from ``_column_statistics`` (shared by a population)."""
         # No 0 * inf: w = 0 is the mean and w = 1 the worst exactly.
         if self.w == 0.0:
             value = mean

@@ -17,6 +17,7 @@ of one is bitwise a single run).
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -26,19 +27,57 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
+from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
-from torchrl_bv.trainers.base import EpochTrainerBase
+from torchrl_bv.trainers.base import EpochTrainerBase, model_data_keys
 from torchrl_bv.trainers.checkpoint import digest
 from torchrl_bv.trainers.errors import TrainingError
 
-__all__ = ["MEMBER_SEPARATOR", "PopulationTrainer", "member_name", "population_members"]
+__all__ = [
+    "MEMBER_SEPARATOR",
+    "PopulationTrainer",
+    "member_name",
+    "population_members",
+    "stacked_objective",
+]
 
 #: Between a member's name and a statistic in :meth:`PopulationTrainer.train_epoch`'s
 #: keys (``"alpha=0.1/train_nll_mean"``; a CSV logger writes ``scalars/alpha=0.1/*.csv``).
 MEMBER_SEPARATOR = "/"
+
+
+#: Stands for the validation statistics (``val_nll_mean``/``val_nll_worst``) among objectives.
+_NLL_STATISTICS = object()
+#: The batch size of the validation statistics (``nll_statistics``' default).
+_VAL_BATCH = 16384
+#: Rows of all members together that a stacked evaluation takes at once (``_chunk``).
+_STACKED_ROWS = 2048
+
+
+def stacked_objective(objective: Any) -> bool:
+    """Whether a population scores ``objective`` for every member at once.
+
+    True for the meta-objectives of :mod:`torchrl_bv.meta.objectives` (exactly
+    :class:`~torchrl_bv.meta.WeightedMeanWorst`, :class:`~torchrl_bv.meta.OpenLoopNLL`,
+    :class:`~torchrl_bv.meta.OpenLoopError`; not subclasses, which may score otherwise):
+    each column's value depends only on that column's model and samples, so one
+    evaluation on the members' stacked model gives every member's. Any other objective
+    (e.g. :class:`~torchrl_bv.meta.ClosedLoopScore`, a plain function) is called member
+    by member.
+
+    Examples:
+        >>> from torchrl_bv.meta import OpenLoopNLL, WeightedMeanWorst
+        >>> stacked_objective(WeightedMeanWorst(0.5)), stacked_objective(OpenLoopNLL(10))
+        (True, True)
+        >>> stacked_objective(lambda model, data: 0.0)
+        False
+    """
+    from torchrl_bv.meta.objectives import OpenLoopError, OpenLoopNLL, WeightedMeanWorst
+
+    return type(objective) in (WeightedMeanWorst, OpenLoopNLL, OpenLoopError)
 
 
 def _format(value: float) -> str:
@@ -134,8 +173,11 @@ class PopulationTrainer(EpochTrainerBase):
     the model's weights, trained on the same mini-batches (one shuffle per epoch from the
     trainer's generator, as :class:`~torchrl_bv.trainers.FixedAlphaTrainer`), each with its
     own coefficients. Member ``t``'s statistics are those a separate ``FixedAlphaTrainer``
-    with these coefficients reports, and its validation statistics are computed with its
-    weights loaded into ``world_model``.
+    with these coefficients reports. Its validation numbers (``val_meta``, the validation
+    statistics, ``val_objectives``) are those of its weights: for the meta-objectives of
+    :mod:`torchrl_bv.meta.objectives` (:func:`stacked_objective`) computed for all members
+    in one pass on the stacked model, for any other objective with the member's weights
+    loaded into ``world_model``.
 
     :meth:`train_epoch` returns every member's statistics under
     ``"<member>/<statistic>"`` (``"alpha=0.1/val_meta"``; :meth:`split_stats` splits them
@@ -251,6 +293,9 @@ class PopulationTrainer(EpochTrainerBase):
         #: Member name -> the epoch in which its training loss became NaN/inf.
         self.failed: dict[str, int] = {}
         self._failed_params: dict[str, dict[str, torch.Tensor]] = {}
+        self._group_columns = [sub.num_columns for sub in self.world_model.submodels()]
+        # Validation data (and windows) laid out for the stacked model (_for_learners).
+        self._layouts: dict[int, tuple[TensorDictBase, TensorDictBase]] = {}
 
     # ------------------------------------------------------------ contract
     @property
@@ -351,9 +396,10 @@ class PopulationTrainer(EpochTrainerBase):
                 "lr or check the data for NaN/inf"
             )
         branches = torch.stack(branch, 1) if branch else None  # [T, batches]
+        scores = self._validation_scores(val_data, live)
         stats: dict[str, float] = {}
         for i in live:
-            member = self._member_stats(i, mean_sum, worst_sum, len(batches), branches, val_data)
+            member = self._member_stats(i, mean_sum, worst_sum, len(batches), branches, scores[i])
             prefix = self.member_names[i] + MEMBER_SEPARATOR
             stats.update({prefix + key: value for key, value in member.items()})
         metas = [stats[n + MEMBER_SEPARATOR + LOG_KEYS.val_meta] for n in self._live_names(live)]
@@ -372,24 +418,169 @@ class PopulationTrainer(EpochTrainerBase):
         worst_sum: torch.Tensor,
         num_batches: int,
         branches: torch.Tensor | None,
-        val_data: TensorDictBase | None,
+        scores: dict[str, float],
     ) -> dict[str, float]:
-        """Member ``index``'s statistics, as :class:`FixedAlphaTrainer` computes them."""
+        """Member ``index``'s statistics, as :class:`FixedAlphaTrainer` computes them.
+
+        ``scores``: its validation numbers (:meth:`_validation_scores`).
+        """
         values = self.member_coefficients(index)
         stats = {
             LOG_KEYS.mean("alpha"): values.get("alpha", math.nan),
             LOG_KEYS.train_nll_mean: float(mean_sum[index].mean() / num_batches),
             LOG_KEYS.train_nll_worst: float(worst_sum[index].mean() / num_batches),
+            LOG_KEYS.val_meta: scores.pop(LOG_KEYS.val_meta),
         }
-        self.learners.load_into_model(index)
-        stats[LOG_KEYS.val_meta] = self._meta(val_data)
         for name in self.loss_module.coefficients:
             if name != "alpha":
                 stats[LOG_KEYS.mean(name)] = values[name]
         if branches is not None:
             stats[LOG_KEYS.train_mean_branch] = float(branches[index].mean())
-        stats.update(self._validation_statistics(val_data))
+        stats.update(scores)
         return stats
+
+    # ------------------------------------------------------------ validation
+    def _validation_scores(
+        self, val_data: TensorDictBase | None, live: list[int]
+    ) -> dict[int, dict[str, float]]:
+        """Every live member's ``val_meta``, validation statistics and tracked objectives.
+
+        The objectives of :func:`stacked_objective` (and the validation statistics) score
+        every member at once on the learners' stacked model (:meth:`_stacked_scores`); any
+        other objective (or every one, for :class:`~torchrl_bv.meta._twins.VmapTwins`)
+        scores member by member, its weights loaded into ``world_model``, as before.
+        """
+        out: dict[int, dict[str, float]] = {i: {} for i in live}
+        if val_data is None:
+            for i in live:
+                out[i][LOG_KEYS.val_meta] = math.nan
+            return out
+        named = {}  # log key -> objective, in the order a FixedAlphaTrainer logs them
+        if self.meta_objective is not None:
+            named[LOG_KEYS.val_meta] = self.meta_objective
+        if self.val_statistics:
+            named[LOG_KEYS.val_nll_mean] = named[LOG_KEYS.val_nll_worst] = _NLL_STATISTICS
+        for name, objective in self.val_objectives.items():
+            named[LOG_KEYS.tracked(name)] = objective
+        model = getattr(self.learners, "twin", None)  # BatchedTwins' stacked copy
+        stacked = {
+            key: objective
+            for key, objective in named.items()
+            if model is not None and (objective is _NLL_STATISTICS or stacked_objective(objective))
+        }
+        if stacked:
+            values = self._stacked_scores(model, val_data, stacked)
+            for i in live:
+                for key, per_member in values.items():
+                    out[i][key] = per_member[i]
+        alone = {key: objective for key, objective in named.items() if key not in stacked}
+        if alone:
+            from torchrl_bv.meta.objectives import nll_statistics
+
+            for i in live:
+                self.learners.load_into_model(i)
+                with torch.no_grad():
+                    for key, objective in alone.items():
+                        if objective is not _NLL_STATISTICS:
+                            out[i][key] = float(objective(self.world_model, val_data))
+                        elif key == LOG_KEYS.val_nll_mean:
+                            mean, worst = nll_statistics(self.world_model, val_data)
+                            out[i][LOG_KEYS.val_nll_mean] = float(mean.mean())
+                            out[i][LOG_KEYS.val_nll_worst] = float(worst.mean())
+        for i in live:
+            out[i].setdefault(LOG_KEYS.val_meta, math.nan)
+            out[i] = {key: out[i][key] for key in (LOG_KEYS.val_meta, *named) if key in out[i]}
+        return out
+
+    @torch.no_grad()
+    def _stacked_scores(
+        self, model: nn.Module, val_data: TensorDictBase, objectives: dict[str, Any]
+    ) -> dict[str, list[float]]:
+        """Log key -> every member's value, each objective evaluated once for all members.
+
+        ``model`` is the learners' stacked copy (``T M`` columns, learner-major); the
+        validation data (or an open-loop objective's windows, cut from it as a separate
+        run cuts them) is laid out for it with every learner's agents repeated, so a
+        column statistic of the stack is the member's own (summed over other chunks:
+        :meth:`_chunk`; equal within float32 rounding). Every
+        :class:`~torchrl_bv.meta.WeightedMeanWorst` of one ``batch_size`` and the
+        validation statistics share one pass over the data.
+        """
+        from torchrl_bv.meta.objectives import (
+            WeightedMeanWorst,
+            _column_statistics,
+            _mean_over_valid,
+        )
+
+        data = self._for_learners(val_data, cache="val")
+        statistics: dict[int, tuple[torch.Tensor, ...]] = {}
+
+        def column_statistics(batch_size: int) -> tuple[torch.Tensor, ...]:
+            if batch_size not in statistics:
+                statistics[batch_size] = _column_statistics(model, data, self._chunk(batch_size))
+            return statistics[batch_size]
+
+        out: dict[str, list[float]] = {}
+        for key, objective in objectives.items():
+            if objective is _NLL_STATISTICS:
+                mean, worst, _, _ = column_statistics(_VAL_BATCH)
+                which = mean if key == LOG_KEYS.val_nll_mean else worst
+                out[key] = [float(v.mean()) for v in self._per_member(which)]
+                continue
+            if isinstance(objective, WeightedMeanWorst):
+                values, count = objective._from_statistics(*column_statistics(objective.batch_size))
+            else:  # the open-loop objectives: the windows a separate run scores
+                windows = self._for_learners(objective.windows(val_data), cache=objective)
+                scorer = copy.copy(objective)  # the same objective, in chunks (_chunk)
+                scorer.batch_size = self._chunk(objective.batch_size)
+                values, count = scorer._columns(model, windows)
+            out[key] = [
+                _mean_over_valid(v, c)
+                for v, c in zip(self._per_member(values), self._per_member(count))
+            ]
+        return out
+
+    def _chunk(self, batch_size: int) -> int:
+        """Rows of the stack evaluated at once (``batch_size`` itself for one member).
+
+        About 2,048 rows of all members together, at least 256 and at most
+        ``batch_size`` rows: activations of a deep stack that leave the CPU's caches cost
+        more than the batching saves (measured, 2,400 validation rows of the 3 x 100
+        model, per member: 3.4 ms alone, 4.8 ms in one chunk of 21 members, 2.6 ms in
+        chunks of 256 rows). The chunks only change the order of the sums over them.
+        """
+        if self.num_members == 1:
+            return batch_size
+        return min(batch_size, max(_STACKED_ROWS // self.num_members, 256))
+
+    def _per_member(self, columns: torch.Tensor) -> torch.Tensor:
+        """``[T, M]``: a per-column value of the stacked model (``[T M]``) by member.
+
+        The stack's columns are group by group, each group learner-major (``T A_g``).
+        """
+        pieces = columns.split([self.num_members * m for m in self._group_columns])
+        return torch.cat([p.view(self.num_members, -1) for p in pieces], -1)
+
+    def _for_learners(self, data: TensorDictBase, cache: Any) -> TensorDictBase:
+        """``data`` (``[*B]``, the model's layout) for the stacked model: every learner's copy.
+
+        Cached per ``cache`` slot and data object (validation data and windows are the
+        same objects every epoch).
+        """
+        held = self._layouts.get(id(cache))
+        if held is not None and held[0] is data:
+            return held[1]
+        dim, learners = data.batch_dims, self.num_members
+        keys = [*model_data_keys(self.world_model), *AUTO_LOSS_MASK_KEYS]
+        out = data.select(*keys, strict=False)
+        for sub in self.world_model.submodels():
+            tk = sub.tensor_keys
+            for key in (tk.observation, tk.action, tk.next_observation, tk.mask):
+                value = data.get(key, None)
+                if value is not None:
+                    out.set(key, sub.repeat_for_learners(value, learners, dim))
+        self._layouts[id(cache)] = (data, out)
+        return out
 
     # ------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
