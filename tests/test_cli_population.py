@@ -96,7 +96,6 @@ def test_a_cvar_population_of_q(cli, tmp_path, datasets):
         ("population.alpha=[0.5,0.5]", "alpha=0.5 is given twice"),
         ("population.alpha=0.5", "population.alpha: expected a list of values in brackets"),
         ("population.alpha=[2]", "alpha must be in [0, 1]"),
-        ("population.alpha=[0,1] train.compile=true", "train.compile: populations train eagerly"),
     ],
 )
 def test_bad_populations_are_refused_in_one_line(cli, tmp_path, datasets, override, message):
@@ -105,6 +104,29 @@ def test_bad_populations_are_refused_in_one_line(cli, tmp_path, datasets, overri
     lines = [line for line in err.splitlines() if line.strip()]
     assert status == 2 and len(lines) == 1 and message in lines[0], err
     assert not (tmp_path / "pop").exists()  # nothing left behind
+
+
+def test_a_compiled_population_falls_back_to_eager_with_one_line(
+    cli, tmp_path, datasets, monkeypatch
+):
+    # train.compile=true reaches the population's trainer: with no compiler (simulated
+    # here; the compiled numbers are tests/test_compile.py's) it says so in one line and
+    # trains eagerly, bitwise the eager population.
+    from torchrl_bv import _compile
+
+    def no_compiler(self):
+        raise RuntimeError("InductorError: CppCompileError: no C++ compiler\nlong details")
+
+    monkeypatch.setattr(_compile.LazyCompiled, "_build", no_compiler)
+    data = f"dataset.path={datasets['lunar_lander']}"
+    pop = ("population.alpha=[0,0.5]",)
+    status, out, err = cli("train", *ARGS, data, *pop, "train.compile=true", "hydra.run.dir=c")
+    assert status == 0, err
+    lines = [line for line in (out + err).splitlines() if "running it eagerly" in line]
+    assert len(lines) == 1 and "the population's training step" in lines[0], out + err
+    assert cli("train", *ARGS, data, *pop, "hydra.run.dir=e")[0] == 0
+    for alpha in ("0", "0.5"):
+        assert scalars(tmp_path / f"c/alpha={alpha}") == scalars(tmp_path / f"e/alpha={alpha}")
 
 
 def test_a_meta_optimised_recipe_is_refused(cli, tmp_path, datasets):

@@ -33,7 +33,7 @@ from torchrl_bv.modules import GaussianWorldModel, MultiGroupWorldModel
 from torchrl_bv.objectives import IDMOLoss, SPMOLoss
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.functional import STATE_TENSORS, tadam_scalars, tadam_update_
-from torchrl_bv.trainers import FixedAlphaTrainer
+from torchrl_bv.trainers import FixedAlphaTrainer, PopulationTrainer
 from torchrl_bv.trainers.compiled import ATOL, RTOL, CompiledTrainStep
 
 BATCH = 64
@@ -147,6 +147,33 @@ def test_uncompiled_functional_step_is_bitwise_the_eager_trainer():
             assert torch.equal(torch.as_tensor(tensor), torch.as_tensor(other["state"][key][name]))
 
 
+@pytest.mark.parametrize(
+    ("kind", "vectorize"), [("single", "batched"), ("multi", "batched"), ("single", "vmap")]
+)
+def test_uncompiled_functional_population_step_is_bitwise_the_eager_population(kind, vectorize):
+    """The population's functional step (its objective, gradient and t-Adam update, the SPMO
+    branch share among the outputs) run uncompiled equals the eager population bit for bit."""
+    data = transitions if kind == "single" else multi_transitions
+    make = single_model if kind == "single" else multi_model
+    train, val = data(4 * BATCH + 10), data(50, 1)
+    eager, functional = (
+        PopulationTrainer(
+            SPMOLoss(make(train)),
+            {"alpha": [0.0, 0.5, 1.0]},
+            lr=1e-3,
+            vectorize=vectorize,
+            compile=c,
+        )
+        for c in (False, True)
+    )
+    functional._compiled_step.batch_size = -1
+    for _ in range(2):
+        assert eager.train_epoch(train, val) == functional.train_epoch(train, val)
+    for p, q in zip(eager.learners.parameters(), functional.learners.parameters()):
+        assert torch.equal(p, q)
+    assert functional._compiled_step.compiled.graphs == 0
+
+
 def test_eager_default_path_is_bitwise_unchanged_reference():
     """compile=False (the default) is the eager loop: equal to a hand-written reference."""
     train = transitions(3 * BATCH)
@@ -230,6 +257,8 @@ def test_compile_flag_must_be_a_bool(bad):
         FixedAlphaTrainer(IDMOLoss(single_model(train)), compile=bad)
     with pytest.raises(ValueError, match=r"^compile must be a bool, got"):
         TwinMetaOptimizer(IDMOLoss(single_model(train)), WeightedMeanWorst(0.5), compile=bad)
+    with pytest.raises(ValueError, match=r"^compile must be a bool, got"):
+        PopulationTrainer(IDMOLoss(single_model(train)), {"alpha": [0.0, 1.0]}, compile=bad)
 
 
 def test_model_env_compile_options_are_checked():
@@ -342,6 +371,39 @@ def test_compiled_twins_match_eager(kind, vectorize):
     for key in pa.keys(True, True):
         torch.testing.assert_close(pb[key], pa[key], rtol=RTOL, atol=ATOL, msg=str(key))
     step = twins[True]._compiled_step
+    assert step.failed is None and step.compiled.graphs == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("kind", "vectorize"), [("single", "batched"), ("multi", "batched")])
+def test_compiled_population_matches_eager(kind, vectorize):
+    """3 epochs of 8 full batches and a partial one: every member's statistics and weights
+    within the tolerance, one graph for the whole run."""
+    data = transitions if kind == "single" else multi_transitions
+    make = single_model if kind == "single" else multi_model
+    train, val = data(8 * BATCH + 7), data(100, 1)
+    eager, compiled = (
+        PopulationTrainer(
+            SPMOLoss(make(train)),
+            {"alpha": [0.0, 0.3, 1.0]},
+            WeightedMeanWorst(0.5),
+            lr=1e-3,
+            vectorize=vectorize,
+            compile=c,
+        )
+        for c in (False, True)
+    )
+    for _ in range(3):
+        a, b = eager.train_epoch(train, val), compiled.train_epoch(train, val)
+        assert a.keys() == b.keys()
+        for key in a:
+            torch.testing.assert_close(
+                b[key], a[key], rtol=RTOL, atol=ATOL, equal_nan=True, msg=key
+            )
+    pa, pb = eager.learners.canonical(), compiled.learners.canonical()
+    for name in pa:
+        torch.testing.assert_close(pb[name], pa[name], rtol=RTOL, atol=ATOL, msg=name)
+    step = compiled._compiled_step
     assert step.failed is None and step.compiled.graphs == 1
 
 

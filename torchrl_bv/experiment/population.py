@@ -139,9 +139,9 @@ def check_population(cfg: DictConfig) -> list[dict[str, float]]:
     population is refused before any data is collected.
 
     Raises:
-        ConfigError: one line: a meta-optimised method (``method.meta``),
-            ``train.compile=true``, no list or an empty one, a coefficient the loss does
-            not declare, a value outside its bounds, or a member given twice.
+        ConfigError: one line: a meta-optimised method (``method.meta``), no list or an
+            empty one, a coefficient the loss does not declare, a value outside its
+            bounds, or a member given twice.
     """
     from torchrl_bv.trainers.population import population_members
 
@@ -151,11 +151,6 @@ def check_population(cfg: DictConfig) -> list[dict[str, float]]:
             f"population: trains fixed coefficients, but method {cfg.method.label} "
             "(method.meta=true) meta-optimises them; use a fixed-coefficient recipe, e.g. "
             "recipe=lunar_lander/spmo."
-        )
-    if bool(cfg.train.get("compile", False)):  # PopulationTrainer steps eagerly
-        raise ConfigError(
-            "train.compile: populations train eagerly (the compiled step covers single "
-            "models and twins); drop train.compile=true or train the members one by one."
         )
     loss = build("loss", cfg.loss, build("model", cfg.model))
     try:

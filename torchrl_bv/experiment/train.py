@@ -690,7 +690,6 @@ def _build_components(
         elif population:
             from torchrl_bv.trainers import PopulationTrainer
 
-            common.pop("compile")  # refused with a population (check_population)
             trainer = PopulationTrainer(loss, population, meta_objective, **common)
         else:
             trainer = FixedAlphaTrainer(loss, meta_objective, **common)

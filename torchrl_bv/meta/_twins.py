@@ -216,6 +216,14 @@ class _TwinsBase(ABC):
         raise NotImplementedError
 
     @abstractmethod
+    def functional_step_nll(self) -> Callable:
+        """:meth:`step_nll` as ``f(leaves, batch, prepared)``, as :meth:`functional_step`.
+
+        For :class:`~torchrl_bv.trainers.PopulationTrainer`'s compiled step.
+        """
+        raise NotImplementedError
+
+    @abstractmethod
     def step_nll(self, batch: TensorDictBase, prepared):
         """:meth:`step`, also returning the per-sample NLL of every learner and column.
 
@@ -348,9 +356,12 @@ class VmapTwins(_TwinsBase):
             return objective, mean, worst, nll.detach()
 
     def step_nll(self, batch: TensorDictBase, prepared: torch.Tensor):
+        return self._step_nll(self._stacked, batch, prepared)
+
+    def _step_nll(self, stacked: TensorDictBase, batch: TensorDictBase, prepared: torch.Tensor):
         if not hasattr(self, "_vmapped_nll"):
             self._vmapped_nll = torch.vmap(self._one_nll, in_dims=(0, 0, None))
-        objective, mean, worst, nll = self._vmapped_nll(self._stacked, prepared, batch)
+        objective, mean, worst, nll = self._vmapped_nll(stacked, prepared, batch)
         batch_shape = batch.batch_size
         nll = nll.movedim(0, -2).reshape(*batch_shape, -1)  # [*B, T M], learner-major
         mask = self.loss_module.valid_mask(batch)
@@ -368,6 +379,17 @@ class VmapTwins(_TwinsBase):
             )
             objective, mean, worst = self._vmapped(stacked, prepared, batch)
             return objective.sum(), (mean, worst)
+
+        return step
+
+    def functional_step_nll(self) -> Callable:
+        names, keys, twins = list(self.model_params), self._keys, self.num_twins
+
+        def step(leaves, batch, prepared):
+            stacked = TensorDict(
+                {key: leaves[name] for key, name in zip(keys, names)}, batch_size=[twins]
+            )
+            return self._step_nll(stacked, batch, prepared)
 
         return step
 
@@ -507,18 +529,30 @@ class BatchedTwins(_TwinsBase):
             mask,
         )
 
-    def functional_step(self) -> Callable:
+    def _functional(self, fn: Callable) -> Callable:
+        """``fn(batch, prepared)`` (a step of the copy) as ``f(leaves, batch, prepared)``."""
         # an agent-batched leaf [T, A, ...] is the copy's [T A, ...] weight viewed
         shapes = dict(self.twin.named_parameters())
         shapes = {name: shapes[name].shape for name in self._leaves}
-        call = call_with_parameters(self.twin, self.step)
+        call = call_with_parameters(self.twin, fn)
 
         def step(leaves, batch, prepared):
             tensors = {name: value.view(shapes[name]) for name, value in leaves.items()}
-            objective, mean, worst = call(tensors, batch, prepared)
+            return call(tensors, batch, prepared)
+
+        return step
+
+    def functional_step(self) -> Callable:
+        call = self._functional(self.step)
+
+        def step(leaves, batch, prepared):
+            objective, mean, worst = call(leaves, batch, prepared)
             return objective, (mean, worst)
 
         return step
+
+    def functional_step_nll(self) -> Callable:
+        return self._functional(self.step_nll)
 
 
 def make_twins(

@@ -29,11 +29,13 @@ from torch import nn
 from torchrl.objectives import LossModule
 from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
 
+from torchrl_bv._compile import check_compile_flag
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
 from torchrl_bv.optim.stacked import check_optimizer_class, make_optimizer
 from torchrl_bv.trainers.base import EpochTrainerBase, model_data_keys
 from torchrl_bv.trainers.checkpoint import digest
+from torchrl_bv.trainers.compiled import compiled_step_or_none
 from torchrl_bv.trainers.errors import TrainingError
 
 __all__ = [
@@ -206,6 +208,13 @@ class PopulationTrainer(EpochTrainerBase):
             learner): :class:`~torchrl_bv.optim.TAdam` (default) or one of the torch
             optimisers of :data:`torchrl_bv.optim.stacked.ELEMENTWISE`.
         vectorize: ``"auto"`` (default), ``"batched"`` or ``"vmap"``, as for the twins.
+        compile: run every mini-batch's step of all members (forward, loss, backward,
+            t-Adam) as one :func:`torch.compile`'d graph
+            (:class:`~torchrl_bv.trainers.compiled.CompiledTrainStep`), compiled once per
+            run at the first mini-batch; equal to eager training within
+            :data:`~torchrl_bv.trainers.compiled.RTOL`/``ATOL``, not bitwise. Needs t-Adam;
+            falls back to eager (one log line) where compilation fails. The validation
+            scoring stays eager. Defaults to ``False``.
 
     Examples:
         >>> import torch
@@ -243,7 +252,9 @@ class PopulationTrainer(EpochTrainerBase):
         val_statistics: bool = True,
         val_objectives: Mapping[str, Callable[[nn.Module, TensorDictBase], float]] | None = None,
         vectorize: str = "auto",
+        compile: bool = False,  # noqa: A002 (the option's name everywhere)
     ) -> None:
+        self.compiled = check_compile_flag(compile)
         super().__init__(
             loss_module,
             meta_objective,
@@ -290,6 +301,16 @@ class PopulationTrainer(EpochTrainerBase):
             name: self.hyperparameters[:, i, None].expand(-1, columns).reshape(-1)
             for i, name in enumerate(self.names)
         }
+        self._compiled_step = None
+        if self.compiled:
+            self._step_nll = self.learners.functional_step_nll()
+            self._compiled_step = compiled_step_or_none(
+                self._objective,
+                self.learners.named_leaves(),
+                self.optimizer,
+                "the population's training step",
+                batch_size=self.batch_size,
+            )
         #: Member name -> the epoch in which its training loss became NaN/inf.
         self.failed: dict[str, int] = {}
         self._failed_params: dict[str, dict[str, torch.Tensor]] = {}
@@ -363,7 +384,7 @@ class PopulationTrainer(EpochTrainerBase):
     def _train_epoch(
         self, train_data: TensorDictBase, val_data: TensorDictBase | None
     ) -> dict[str, float]:
-        learners, loss = self.learners, self.loss_module
+        learners = self.learners
         learners.refresh_normalizers()
         live = [i for i, name in enumerate(self.member_names) if name not in self.failed]
         # The weights each member starts the epoch with: kept by a member that fails in it.
@@ -372,13 +393,9 @@ class PopulationTrainer(EpochTrainerBase):
         branch = []
         batches = self.epoch_batches(train_data)
         for batch in batches:
-            objective, mean, worst, nll, mask = learners.step_nll(batch, self._prepared)
-            objective.backward()
-            self.optimizer.step()
-            self.optimizer.zero_grad()
-            on_mean = loss.column_mean_branch(nll, mask, **self._column_values)
+            mean, worst, on_mean = self._step(batch)
             if on_mean is not None:
-                branch.append(on_mean.view(self.num_members, -1).mean(-1))
+                branch.append(on_mean)
             mean_sum = mean if mean_sum is None else mean_sum + mean
             worst_sum = worst if worst_sum is None else worst_sum + worst
         # A NaN/inf NLL of a valid sample in any batch makes the sum non-finite (checked
@@ -407,6 +424,29 @@ class PopulationTrainer(EpochTrainerBase):
         stats[LOG_KEYS.val_meta] = min(finite_metas) if finite_metas else math.nan
         self.load_member(0)
         return stats
+
+    def _branch(self, nll: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor | None:
+        """Every member's share of samples on the mean branch (SPMO), ``[T]``, or ``None``."""
+        on_mean = self.loss_module.column_mean_branch(nll, mask, **self._column_values)
+        return None if on_mean is None else on_mean.view(self.num_members, -1).mean(-1)
+
+    def _objective(self, params, batch, prepared):
+        """The step of :meth:`_step` as a function of the parameters (for the compiled step)."""
+        objective, mean, worst, nll, mask = self._step_nll(params, batch, prepared)
+        on_mean = self._branch(nll, mask)  # aux holds tensors only, no None
+        return objective, (mean, worst) + (() if on_mean is None else (on_mean,))
+
+    def _step(self, batch: TensorDictBase):
+        """One mini-batch of every member: ``(nll mean [T, M], worst [T, M], branch or None)``."""
+        if self._compiled_step is not None:
+            out = self._compiled_step(batch, self._prepared)
+            if out is not None:
+                return out if len(out) == 3 else (*out, None)
+        objective, mean, worst, nll, mask = self.learners.step_nll(batch, self._prepared)
+        objective.backward()
+        self.optimizer.step()
+        self.optimizer.zero_grad()
+        return mean, worst, self._branch(nll, mask)
 
     def _live_names(self, live: list[int]) -> list[str]:
         return [self.member_names[i] for i in live]
