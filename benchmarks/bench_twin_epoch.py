@@ -25,10 +25,14 @@ instead of the default (agent-batched twins).
 ``torch.compile``'d graph, compiled in the warm-up epoch, whose time is printed), interleaved
 with the eager ones, and prints twin / single of the compiled trainers (targets: <= 1.25
 LunarLander, <= 1.35 MPE) and compiled / eager of each (target: single <= 0.7).
+``--baseline`` adds twins that score as before issue #23's last round (``twin-3pass``,
+``twin-c-3pass``): the kept twin's validation statistics from a pass over the validation
+data of their own (now read from the pass that scores it, bit for bit the same numbers), so
+the ratio before and after is measured side by side in one run.
 ``--device cuda`` runs everything on the GPU.
 
 Run: ``python benchmarks/bench_twin_epoch.py [--model single|multi|both] [--repeats 3]
-[--meta weighted|openloop] [--compile] [--device cpu]``
+[--meta weighted|openloop] [--compile] [--baseline] [--device cpu]``
 """
 
 from __future__ import annotations
@@ -49,6 +53,14 @@ OBS, ACT, HIDDEN, BATCH, LR = 8, 2, 100, 64, 1e-4
 EPISODE = 200
 GROUPS = {"adversary": (3, 16), "agent": (1, 14)}  # name: (agents, observation dim)
 MOVES = 5
+
+
+class ThreePassTwins(TwinMetaOptimizer):
+    """The twins as they scored before: the kept twin's validation statistics in a pass
+    of their own (``--baseline``)."""
+
+    def _shares_statistics(self) -> bool:
+        return False
 
 
 def make_data(n: int, seed: int) -> TensorDict:
@@ -138,15 +150,17 @@ def run(kind: str, args: argparse.Namespace) -> None:
         loss = IDMOLoss(model(), alpha=0.5).to(device)
         return FixedAlphaTrainer(loss, meta, lr=LR, batch_size=BATCH, compile=compile)
 
-    def twin(compile: bool) -> TwinMetaOptimizer:  # noqa: A002
+    def twin(compile: bool, cls: type = TwinMetaOptimizer) -> TwinMetaOptimizer:  # noqa: A002
         loss = IDMOLoss(model()).to(device)
-        return TwinMetaOptimizer(
-            loss, meta, lr=LR, batch_size=BATCH, vectorize=args.vectorize, compile=compile
-        )
+        return cls(loss, meta, lr=LR, batch_size=BATCH, vectorize=args.vectorize, compile=compile)
 
     trainers = {"single": single(False), "twin": twin(False)}
+    if args.baseline:
+        trainers["twin-3pass"] = twin(False, ThreePassTwins)
     if args.compile:
         trainers.update({"single-c": single(True), "twin-c": twin(True)})
+        if args.baseline:
+            trainers["twin-c-3pass"] = twin(True, ThreePassTwins)
     small = train[: 4 * BATCH]  # warm-up: allocator, autograd, optimiser state, windows
     for name, trainer in trainers.items():  # and the compilation
         start = time.perf_counter()
@@ -186,6 +200,8 @@ def run(kind: str, args: argparse.Namespace) -> None:
             + ", ".join(f"{v:.3f}" for v in wall[name])
         )
     pairs = [("twin", "single", "twin / single", " (target <= 1.25)")]
+    if args.baseline:
+        pairs.append(("twin-3pass", "single", "twin / single before (3 passes)", ""))
     if args.compile:
         target = 1.25 if kind == "single" else 1.35
         pairs += [
@@ -193,6 +209,8 @@ def run(kind: str, args: argparse.Namespace) -> None:
             ("single-c", "single", "single compiled / eager", " (target <= 0.7)"),
             ("twin-c", "twin", "twin compiled / eager", ""),
         ]
+        if args.baseline:
+            pairs.append(("twin-c-3pass", "single-c", "compiled twin / single before", ""))
     for a, b, what, target in pairs:
         for label, times in (("wall", wall), ("CPU", cpu)):
             ratio = statistics.median(times[a]) / statistics.median(times[b])
@@ -217,6 +235,7 @@ def main() -> None:
     parser.add_argument("--vectorize", choices=["auto", "batched", "vmap"], default="auto")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--compile", action="store_true", help="add compile=True trainers")
+    parser.add_argument("--baseline", action="store_true", help="add the 3-pass twins of before")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for kind in ("single", "multi") if args.model == "both" else (args.model,):

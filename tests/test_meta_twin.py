@@ -587,3 +587,29 @@ def test_fixed_alpha_trainer_with_a_torch_optimizer_equals_hand_written_loop():
     for p, q in zip(model.parameters(), reference.parameters()):
         torch.testing.assert_close(p, q)
     assert not torch.equal(next(model.parameters()), next(_single_model(train).parameters()))
+
+
+@pytest.mark.parametrize("case", ["single", "multi"])
+def test_kept_twins_validation_statistics_come_from_its_scoring_pass(case, monkeypatch):
+    # With eq. 17 as the meta-objective, scoring a twin computes exactly its validation
+    # statistics: the kept twin's are read from there (no third pass), bit for bit what
+    # nll_statistics of the kept model gives; another chunking keeps the separate pass.
+    from torchrl_bv.meta import objectives
+
+    data = _single if case == "single" else _multi
+    train, val = data(300), data(120, 1)
+    make = _single_model if case == "single" else _multi_model
+    calls = []
+    original = objectives.nll_statistics
+    monkeypatch.setattr(
+        objectives, "nll_statistics", lambda *a, **k: (calls.append(1), original(*a, **k))[1]
+    )
+    for meta, passes in ((WeightedMeanWorst(0.5), 0), (WeightedMeanWorst(0.5, batch_size=50), 1)):
+        calls.clear()
+        twins = TwinMetaOptimizer(IDMOLoss(make(train)), meta, lr=1e-3, num_samples=2)
+        for _ in range(2):
+            stats = twins.train_epoch(train, val)
+            mean, worst = original(twins.world_model, val)
+            assert stats["val_nll_mean"] == float(mean.mean())
+            assert stats["val_nll_worst"] == float(worst.mean())
+        assert len(calls) == 2 * passes

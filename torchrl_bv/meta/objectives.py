@@ -49,6 +49,8 @@ __all__ = [
 
 #: Accepted values of the ``shift`` option of the meta-objectives.
 SHIFTS = ("utopia", "none")
+#: Samples :func:`nll_statistics` (the trainers' validation statistics) evaluates at once.
+NLL_BATCH_SIZE = 16384
 
 
 @runtime_checkable
@@ -145,7 +147,7 @@ def _column_statistics(
 
 @torch.no_grad()
 def nll_statistics(
-    world_model: nn.Module, data: TensorDictBase, *, batch_size: int = 16384
+    world_model: nn.Module, data: TensorDictBase, *, batch_size: int = NLL_BATCH_SIZE
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-column mean and maximum of the raw NLL over all (valid) samples of ``data``.
 

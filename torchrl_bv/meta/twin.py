@@ -14,6 +14,12 @@ from torchrl.objectives import LossModule
 from torchrl_bv._compile import check_compile_flag
 from torchrl_bv.meta._twins import check_policy_ranges, coefficient_index, make_twins
 from torchrl_bv.meta.errors import MetaOptimizationError
+from torchrl_bv.meta.objectives import (
+    NLL_BATCH_SIZE,
+    WeightedMeanWorst,
+    _column_statistics,
+    _mean_over_valid,
+)
 from torchrl_bv.meta.policy import BetaMetaPolicy
 from torchrl_bv.names import LOG_KEYS
 from torchrl_bv.optim import TAdam
@@ -245,6 +251,8 @@ class TwinMetaOptimizer(EpochTrainerBase):
         self._decisions: list[list[int] | None] = (
             [[c] for c in range(columns)] if per_agent else [None]
         )
+        # Per twin, the last round's statistics of eq. 17 (_score_twins), if shared.
+        self._twin_statistics: list[tuple[torch.Tensor, ...]] = []
         # [T, n]: the values the twins train with in the current round.
         self.epoch_hyperparameters = torch.stack([policy.mean().detach()] * num_twins)
         self._set_loss_coefficients(policy.mean().detach())
@@ -382,10 +390,34 @@ class TwinMetaOptimizer(EpochTrainerBase):
         written into ``world_model`` in turn to be scored.
         """
         scores = []
+        shared = self._shares_statistics()
+        self._twin_statistics = []
         for index in range(self.num_samples + 1):
             self.twins.load_into_model(index)
-            scores.append(self._scores(val_data))
+            if shared:  # eq. 17 from the statistics, which the kept twin's logs reuse
+                statistics = _column_statistics(self.world_model, val_data, NLL_BATCH_SIZE)
+                self._twin_statistics.append(statistics)
+                scores.append(_mean_over_valid(*self.meta_objective._from_statistics(*statistics)))
+            else:
+                scores.append(self._scores(val_data))
         return torch.tensor(scores, dtype=torch.float64).reshape(self.num_samples + 1, -1)
+
+    def _shares_statistics(self) -> bool:
+        """Whether eq. 17 and the validation statistics come from one pass over the data.
+
+        For a :class:`~torchrl_bv.meta.WeightedMeanWorst` meta-objective (not per agent)
+        evaluated in chunks of the statistics' size, its per-column statistics of a twin are
+        exactly :func:`~torchrl_bv.meta.objectives.nll_statistics` of that twin's weights:
+        the kept twin's ``val_nll_mean``/``val_nll_worst`` are read from them instead of a
+        third pass over the validation data (bit for bit the same numbers).
+        """
+        meta = self.meta_objective
+        return (
+            self.val_statistics
+            and not self.per_agent
+            and type(meta) is WeightedMeanWorst
+            and meta.batch_size == NLL_BATCH_SIZE
+        )
 
     def _usable(
         self, mean_sum: torch.Tensor, meta: torch.Tensor
@@ -515,7 +547,10 @@ class TwinMetaOptimizer(EpochTrainerBase):
                 LOG_KEYS.val_meta: float(kept_meta.mean()),
             }
         )
-        stats.update(self._validation_statistics(val_data))
+        kept = None  # the kept twin's statistics of the last round, if it scored with them
+        if self._twin_statistics:
+            kept = self._twin_statistics[int(winner[0])][:2]
+        stats.update(self._validation_statistics(val_data, kept))
         stats.update(objective_stats(self.meta_objective))  # e.g. a closed-loop objective's cost
         return stats
 

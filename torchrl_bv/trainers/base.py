@@ -216,7 +216,15 @@ class EpochTrainerBase(ABC):
         return batches
 
     # ------------------------------------------------------------ statistics
-    def _validation_statistics(self, val_data: TensorDictBase | None) -> dict[str, float]:
+    def _validation_statistics(
+        self,
+        val_data: TensorDictBase | None,
+        nll: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> dict[str, float]:
+        """``val_nll_mean``/``val_nll_worst`` and the tracked objectives of ``world_model``.
+
+        ``nll``: its ``nll_statistics(world_model, val_data)``, if already computed.
+        """
         # meta sits on trainers (TwinMetaOptimizer is an EpochTrainerBase): imported here.
         from torchrl_bv.meta.objectives import nll_statistics
 
@@ -224,7 +232,7 @@ class EpochTrainerBase(ABC):
             return {}
         stats = {}
         if self.val_statistics:
-            mean, worst = nll_statistics(self.world_model, val_data)
+            mean, worst = nll_statistics(self.world_model, val_data) if nll is None else nll
             stats[LOG_KEYS.val_nll_mean] = float(mean.mean())
             stats[LOG_KEYS.val_nll_worst] = float(worst.mean())
         with torch.no_grad():

@@ -53,8 +53,6 @@ MEMBER_SEPARATOR = "/"
 
 #: Stands for the validation statistics (``val_nll_mean``/``val_nll_worst``) among objectives.
 _NLL_STATISTICS = object()
-#: The batch size of the validation statistics (``nll_statistics``' default).
-_VAL_BATCH = 16384
 #: Rows of all members together that a stacked evaluation takes at once (``_chunk``).
 _STACKED_ROWS = 2048
 
@@ -547,6 +545,7 @@ class PopulationTrainer(EpochTrainerBase):
         validation statistics share one pass over the data.
         """
         from torchrl_bv.meta.objectives import (
+            NLL_BATCH_SIZE,
             WeightedMeanWorst,
             _column_statistics,
             _mean_over_valid,
@@ -563,7 +562,7 @@ class PopulationTrainer(EpochTrainerBase):
         out: dict[str, list[float]] = {}
         for key, objective in objectives.items():
             if objective is _NLL_STATISTICS:
-                mean, worst, _, _ = column_statistics(_VAL_BATCH)
+                mean, worst, _, _ = column_statistics(NLL_BATCH_SIZE)
                 which = mean if key == LOG_KEYS.val_nll_mean else worst
                 out[key] = [float(v.mean()) for v in self._per_member(which)]
                 continue
