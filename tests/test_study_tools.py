@@ -353,3 +353,25 @@ def test_bench_search_cost_ratio_by_hand(tmp_path, fake_run_factory):
     assert rows["0"]["epoch_ratio"] == pytest.approx(8 / 12)
     assert rows["1"]["wall_ratio"] == pytest.approx(16.0 * 3 / 4 / 30.0)
     assert "| 2/2 | 2/2 | 0.583 | 0.467 | 2/2 | 2/2 | 0.667 | 0.533" in out
+
+
+def test_bench_study_cost_reads_the_study_scale_from_study_sh():
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "benchmarks"
+    sys.path.insert(0, str(root))
+    try:
+        import bench_study_cost
+    finally:
+        sys.path.remove(str(root))
+    # benchmarks/study.sh: LL=(dataset.size=20000 train.epochs=60), PP=(dataset.size=10000
+    # train.epochs=20), SEEDS=3; ll_grid: the preset's 11 alphas, pp_grid: its own 5
+    ll, pp = (bench_study_cost.study_settings(grid) for grid in ("ll", "pp"))
+    assert (ll["size"], ll["epochs"], ll["seeds"]) == (20000, 60, 3)
+    assert ll["alphas"] == [i / 10 for i in range(11)]
+    assert (pp["size"], pp["epochs"], pp["seeds"]) == (10000, 20, 3)
+    assert pp["alphas"] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    splits = bench_study_cost.synthetic_splits("predator_prey", 1000, [0.7, 0.21, 0.09])
+    assert splits.train.shape[0] == 700 and splits.validation.shape[0] == 210
+    assert splits.train["adversary", "observation"].shape == (700, 3, 16)
