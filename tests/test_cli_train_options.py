@@ -156,6 +156,39 @@ def test_every_component_is_built_on_the_device(compose_train, datasets, meta_de
     assert c["meta_objective"].column_values(model, moved.validation).device.type == "meta"
 
 
+@pytest.mark.parametrize("recipe", ["lunar_lander/spmo", "predator_prey/spmo"])
+def test_a_population_is_built_and_steps_on_the_device(
+    compose_train, datasets, meta_device, recipe
+):
+    # The population's step (eager: torch.compile does not run on meta tensors) and its
+    # stacked validation pass keep every tensor on the model's device.
+    from torchrl_bv.meta import OpenLoopNLL
+    from torchrl_bv.meta.objectives import NLL_BATCH_SIZE, _column_statistics
+
+    cfg = compose_train(f"recipe={recipe}", "profile=smoke")
+    env = recipe.split("/")[0]
+    splits = split_by_episode(load_dataset(datasets[env], env_name=env).data, seed=0)
+    c = train_module._build_components(
+        cfg, splits, train_module._optimizer_options(cfg), meta_device, {"alpha": [0.0, 1.0]}
+    )
+    trainer = c["trainer"]
+    assert _devices(trainer.learners.parameters()) == {"meta"}
+    assert _devices([trainer.hyperparameters, *trainer._column_values.values()]) == {"meta"}
+    moved = train_module._to_device(splits, meta_device)
+    trainer.learners.refresh_normalizers()
+    mean, worst, branch = trainer._step(trainer.epoch_batches(moved.train)[0])
+    assert _devices([mean, worst, branch]) == {"meta"} and mean.shape[0] == 2
+    state = [t for s in trainer.optimizer.state.values() for t in s.values()]
+    assert _devices(t for t in state if isinstance(t, torch.Tensor) and t.dim() > 0) == {"meta"}
+    data = trainer._for_learners(moved.validation, cache="val")
+    assert {t.device.type for t in data.values(True, True)} == {"meta"}
+    statistics = _column_statistics(trainer.learners.twin, data, trainer._chunk(NLL_BATCH_SIZE))
+    assert _devices(trainer._per_member(t) for t in statistics) == {"meta"}
+    windows = OpenLoopNLL(3, num_sequences=16).windows(splits.validation).to(meta_device)
+    windows = trainer._for_learners(windows, cache="h3")  # (windows are cut on the CPU here)
+    assert {t.device.type for t in windows.values(True, True)} == {"meta"}
+
+
 @pytest.mark.filterwarnings("ignore:for .* copying from a non-meta parameter:UserWarning")
 def test_a_checkpoint_loads_into_a_run_on_another_device(
     compose_train, datasets, meta_device, tmp_path

@@ -202,6 +202,8 @@ def test_a_multi_group_population_equals_its_separate_runs():
 
     data = TensorDict({**group((2,), "a"), **group((1,), "b")}, batch_size=[n])
     data["a", "mask"] = torch.rand(n, 2, generator=g) > 0.2  # padded agents of group a
+    for name, agents in (("a", 2), ("b", 1)):  # groups batched over their agents, as torchrl's
+        data[name].batch_size = data["next", name].batch_size = [n, agents]
     data = episodes(data, 32)
     trainer = PopulationTrainer(
         IDMOLoss(groups().fit_normalizer(data)),

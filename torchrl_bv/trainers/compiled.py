@@ -1,7 +1,8 @@
 """A training step (forward, loss, backward and the t-Adam step) as one compiled graph.
 
 The trainers' ``compile=True`` (:class:`~torchrl_bv.trainers.FixedAlphaTrainer`,
-:class:`~torchrl_bv.meta.TwinMetaOptimizer`; recipe key ``train.compile``) runs every
+:class:`~torchrl_bv.meta.TwinMetaOptimizer`, :class:`~torchrl_bv.trainers.PopulationTrainer`;
+recipe key ``train.compile``) runs every
 mini-batch through a :class:`CompiledTrainStep`: the objective, its gradient
 (:func:`torch.func.grad_and_value`) and t-Adam's update
 (:func:`~torchrl_bv.optim.functional.tadam_update_`) traced by :func:`torch.compile` into one
@@ -30,7 +31,9 @@ on: the trainer runs its eager step.
 
 Only :class:`~torchrl_bv.optim.TAdam` (the trainers' default) is supported; for another
 optimiser :func:`compile_unsupported` says why in one line and the trainer stays eager.
-Tested on CPU only; written device-agnostic (CUDA untested).
+Tested on CPU only; written device-agnostic (CUDA untested; the population's eager step and
+stacked validation layout are checked on torch's ``meta`` device,
+``tests/test_cli_train_options.py``).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.objectives import LossModule
 from torchrl.objectives.common import AUTO_LOSS_MASK_KEYS
@@ -610,8 +610,14 @@ class PopulationTrainer(EpochTrainerBase):
         if held is not None and held[0] is data:
             return held[1]
         dim, learners = data.batch_dims, self.num_members
-        keys = [*model_data_keys(self.world_model), *AUTO_LOSS_MASK_KEYS]
-        out = data.select(*keys, strict=False)
+        # A fresh TensorDict of the data's batch size: a group's entries may sit in a
+        # TensorDict whose batch size holds its agents ([N, A], as torchrl's multi-agent
+        # datasets), which the stack's [N, T A] entries would not fit.
+        out = TensorDict(batch_size=data.batch_size, device=data.device)
+        for key in [*model_data_keys(self.world_model), *AUTO_LOSS_MASK_KEYS]:
+            value = data.get(key, None)
+            if value is not None:
+                out.set(key, value)
         for sub in self.world_model.submodels():
             tk = sub.tensor_keys
             for key in (tk.observation, tk.action, tk.next_observation, tk.mask):
