@@ -49,6 +49,8 @@ __all__ = [
 
 #: Accepted values of the ``shift`` option of the meta-objectives.
 SHIFTS = ("utopia", "none")
+#: Samples :func:`nll_statistics` (the trainers' validation statistics) evaluates at once.
+NLL_BATCH_SIZE = 16384
 
 
 @runtime_checkable
@@ -145,7 +147,7 @@ def _column_statistics(
 
 @torch.no_grad()
 def nll_statistics(
-    world_model: nn.Module, data: TensorDictBase, *, batch_size: int = 16384
+    world_model: nn.Module, data: TensorDictBase, *, batch_size: int = NLL_BATCH_SIZE
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-column mean and maximum of the raw NLL over all (valid) samples of ``data``.
 
@@ -235,7 +237,12 @@ class WeightedMeanWorst:
     def _columns(
         self, world_model: nn.Module, data: TensorDictBase
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, worst, best, count = _column_statistics(world_model, data, self.batch_size)
+        return self._from_statistics(*_column_statistics(world_model, data, self.batch_size))
+
+    def _from_statistics(
+        self, mean: torch.Tensor, worst: torch.Tensor, best: torch.Tensor, count: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(values, count)`` per column from ``_column_statistics`` (shared by a population)."""
         # No 0 * inf: w = 0 is the mean and w = 1 the worst exactly.
         if self.w == 0.0:
             value = mean
