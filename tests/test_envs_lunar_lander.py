@@ -126,3 +126,43 @@ def test_options_are_checked():
         LunarLanderTermination(rest_speed=-1.0)
     with pytest.raises(ValueError, match="terminal_reward"):
         LunarLanderReward(terminal_reward=float("inf"))
+
+
+def test_a_lander_firing_an_engine_is_not_at_rest():
+    """gymnasium never puts a lander that fires to sleep: no +100, however still it stands.
+
+    A planner whose imagined episode ended "at rest" while it kept firing the side engines
+    stood still in the real environment until the episode timed out (issue #19).
+    """
+    import numpy as np
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    env = make_lunar_lander()
+    gym_env = env._env.unwrapped
+    s, _ = gym_env.reset(seed=0)
+    while not lunar_lander_outcome(torch.from_numpy(s))["at_rest"]:
+        s, _, terminated, _, _ = gym_env.step(heuristic(gym_env, s))
+        assert not terminated
+    steps = []
+    for k in range(100):  # weak side-engine pulses, alternating: the lander stays put
+        a = np.array([0.0, 0.51 if k % 2 else -0.51], dtype=np.float32)
+        s2, r, terminated, _, _ = gym_env.step(a)
+        assert not terminated and r < 100
+        steps.append((torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(s2)))
+        s = s2
+    obs, action, next_obs = (torch.stack(x) for x in zip(*steps))
+    t = TensorDict(observation=obs, action=action, batch_size=[100])
+    t["next", "observation"] = next_obs
+    assert lunar_lander_outcome(next_obs)["at_rest"].all()  # still, by the state alone
+    assert not LunarLanderTermination()(t.clone()).any()
+    assert (LunarLanderReward()(t.clone()) < 100).all()
+    # with the engines off it falls asleep within Box2D's half second, and is at rest
+    for _ in range(40):
+        s2, r, terminated, _, _ = gym_env.step(np.zeros(2))
+        if terminated:
+            break
+    assert terminated and r == 100
+    rest = TensorDict(observation=torch.from_numpy(s), action=torch.zeros(2), batch_size=[])
+    rest["next", "observation"] = torch.from_numpy(s2)
+    assert LunarLanderTermination()(rest).item()
+    env.close()

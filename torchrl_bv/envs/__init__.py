@@ -22,6 +22,7 @@ the environment registry, :mod:`torchrl_bv.environments`.
 from torchrl_bv.envs.lunar_lander import (
     LunarLanderReward,
     LunarLanderTermination,
+    lunar_lander_engines_off,
     lunar_lander_fuel,
     lunar_lander_outcome,
     lunar_lander_shaping,
@@ -51,6 +52,7 @@ __all__ = [
     "TerminationFn",
     "WarmCEMPlanner",
     "check_planner_options",
+    "lunar_lander_engines_off",
     "lunar_lander_fuel",
     "lunar_lander_outcome",
     "lunar_lander_shaping",

@@ -30,6 +30,12 @@ transitions):
   leg touches the ground and every speed (``vx``, ``vy`` and the angular velocity, in the
   observation's units) is at most ``rest_speed``: earlier than gymnasium, without the
   timer the state does not hold. A recorded sleeping lander (speeds exactly 0) is at rest.
+  **The engines must be off** on that step (``a_0 <= 0`` and ``|a_1| <= 0.5``, when the
+  transition's action is known): every firing of an engine wakes the body in gymnasium
+  (its impulses are applied with ``wake=True``), so a lander that keeps firing never
+  sleeps and never gets the +100. Without this condition a planner, whose imagined episode
+  ended at rest, was free to fire the side engines at random while standing still, and the
+  real episode timed out (``benchmarks/bench_landing.py``, issue #19).
 
 As in gymnasium, coming to rest takes precedence over a crash.
 """
@@ -50,6 +56,7 @@ __all__ = [
     "LUNAR_LANDER_PAD_HALF_WIDTH",
     "LunarLanderReward",
     "LunarLanderTermination",
+    "lunar_lander_engines_off",
     "lunar_lander_fuel",
     "lunar_lander_outcome",
     "lunar_lander_shaping",
@@ -97,14 +104,33 @@ def lunar_lander_fuel(action: torch.Tensor) -> torch.Tensor:
     return 0.3 * m_power + 0.03 * s_power
 
 
+def lunar_lander_engines_off(action: torch.Tensor) -> torch.Tensor:
+    """``[*B]`` bool: actions ``[*B, 2]`` that fire no engine (``a_0 <= 0``, ``|a_1| <= 0.5``).
+
+    gymnasium fires the main engine for ``a_0 > 0`` and a side engine for ``|a_1| > 0.5``
+    (the action clipped to [-1, 1]), and every firing wakes the lander's body.
+
+    Examples:
+        >>> lunar_lander_engines_off(torch.tensor([[0.0, 0.5], [0.1, 0.0], [-1.0, -0.6]]))
+        tensor([ True, False, False])
+    """
+    a = action.clamp(-1.0, 1.0)
+    return (a[..., 0] <= 0) & (a[..., 1].abs() <= 0.5)
+
+
 def lunar_lander_outcome(
-    observation: torch.Tensor, *, rest_speed: float = 0.01, contact_margin: float = 0.01
+    observation: torch.Tensor,
+    action: torch.Tensor | None = None,
+    *,
+    rest_speed: float = 0.01,
+    contact_margin: float = 0.01,
 ) -> dict[str, torch.Tensor]:
     """Which terminal condition a (next) observation ``[*B, 8]`` meets, each ``[*B]`` bool.
 
     Returns ``out_of_bounds`` (``|x| >= 1``), ``crashed`` (the body's lowest corner less
     than ``contact_margin`` above the pad's height, see the module docstring) and
-    ``at_rest`` (a leg down and every speed at most ``rest_speed``).
+    ``at_rest`` (a leg down, every speed at most ``rest_speed`` and, when the step's
+    ``action`` ``[*B, 2]`` is given, no engine fired: :func:`lunar_lander_engines_off`).
 
     Examples:
         >>> landed = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
@@ -112,6 +138,9 @@ def lunar_lander_outcome(
         >>> outcome = lunar_lander_outcome(torch.stack([landed, hull_down]))
         >>> {k: v.tolist() for k, v in outcome.items()}
         {'out_of_bounds': [False, False], 'crashed': [False, True], 'at_rest': [True, False]}
+        >>> side_engine = torch.tensor([[0.0, 0.8], [0.0, 0.0]])
+        >>> lunar_lander_outcome(torch.stack([landed, landed]), side_engine)["at_rest"].tolist()
+        [False, True]
     """
     x, y, vx, vy, angle, spin = observation[..., :6].unbind(-1)
     hull = _hull(observation.dtype, observation.device)
@@ -120,10 +149,13 @@ def lunar_lander_outcome(
     height_above_pad = y * _HALF_HEIGHT + _LEG_DOWN + corner_dy.amin(-1)
     speed = torch.maximum(torch.maximum(vx.abs(), vy.abs()), spin.abs())
     leg_down = (observation[..., 6] > 0.5) | (observation[..., 7] > 0.5)
+    at_rest = leg_down & (speed <= rest_speed)
+    if action is not None:
+        at_rest = at_rest & lunar_lander_engines_off(action)
     return {
         "out_of_bounds": x.abs() >= 1.0,
         "crashed": height_above_pad < contact_margin,
-        "at_rest": leg_down & (speed <= rest_speed),
+        "at_rest": at_rest,
     }
 
 
@@ -164,9 +196,10 @@ class _FromState(nn.Module):
         self.contact_margin = _check_nonnegative("contact_margin", contact_margin)
 
     def outcome(self, transition: TensorDictBase) -> dict[str, torch.Tensor]:
-        """:func:`lunar_lander_outcome` of the transition's next observation."""
+        """:func:`lunar_lander_outcome` of the transition's next observation and action."""
         return lunar_lander_outcome(
             transition.get(("next", self.observation_key)),
+            transition.get(self.action_key, None),
             rest_speed=self.rest_speed,
             contact_margin=self.contact_margin,
         )
@@ -183,7 +216,8 @@ class LunarLanderTermination(_FromState):
 
     Keyword Args:
         observation_key (NestedKey): defaults to ``"observation"``.
-        action_key (NestedKey): defaults to ``"action"`` (unused, kept for symmetry).
+        action_key (NestedKey): defaults to ``"action"`` (a lander firing an engine is not
+            at rest; a transition without it is judged on the state alone).
         rest_speed (float): largest speed of a lander at rest. Defaults to ``0.01``.
         contact_margin (float): height of the hull above the pad counted as contact.
             Defaults to ``0.01`` (Box2D's polygon skin).
