@@ -124,6 +124,8 @@ def test_hand_computed_terms():
 def test_options_are_checked():
     with pytest.raises(ValueError, match="rest_speed"):
         LunarLanderTermination(rest_speed=-1.0)
+    with pytest.raises(ValueError, match="^end_when_woken must be a bool"):
+        LunarLanderTermination(end_when_woken=1)
     with pytest.raises(ValueError, match="terminal_reward"):
         LunarLanderReward(terminal_reward=float("inf"))
 
@@ -154,8 +156,13 @@ def test_a_lander_firing_an_engine_is_not_at_rest():
     t = TensorDict(observation=obs, action=action, batch_size=[100])
     t["next", "observation"] = next_obs
     assert lunar_lander_outcome(next_obs)["at_rest"].all()  # still, by the state alone
-    assert not LunarLanderTermination()(t.clone()).any()
-    assert (LunarLanderReward()(t.clone()) < 100).all()
+    assert not lunar_lander_outcome(next_obs, action)["at_rest"].any()
+    # no +100: the imagined episode ends there, woken (a firing from a still lander)
+    judged = t.clone()
+    assert LunarLanderTermination()(judged).all() and judged["next", "woken"].all()
+    assert not judged["next", "at_rest"].any()
+    assert (LunarLanderReward()(judged) < 100).all()
+    assert not LunarLanderTermination(end_when_woken=False)(t.clone()).any()
     # with the engines off it falls asleep within Box2D's half second, and is at rest
     for _ in range(40):
         s2, r, terminated, _, _ = gym_env.step(np.zeros(2))
@@ -164,5 +171,6 @@ def test_a_lander_firing_an_engine_is_not_at_rest():
     assert terminated and r == 100
     rest = TensorDict(observation=torch.from_numpy(s), action=torch.zeros(2), batch_size=[])
     rest["next", "observation"] = torch.from_numpy(s2)
-    assert LunarLanderTermination()(rest).item()
+    assert LunarLanderTermination()(rest).item() and not rest["next", "woken"].item()
+    assert LunarLanderReward()(rest).item() == 100.0
     env.close()

@@ -26,6 +26,7 @@ from torchrl_bv.envs.lunar_lander import (
     lunar_lander_fuel,
     lunar_lander_outcome,
     lunar_lander_shaping,
+    lunar_lander_still,
 )
 from torchrl_bv.envs.model_env import ModelEnv, RewardFn, TerminationFn
 from torchrl_bv.envs.mpc import (
@@ -56,6 +57,7 @@ __all__ = [
     "lunar_lander_fuel",
     "lunar_lander_outcome",
     "lunar_lander_shaping",
+    "lunar_lander_still",
     "make_planner",
     "prey_distances",
 ]

@@ -60,6 +60,7 @@ __all__ = [
     "lunar_lander_fuel",
     "lunar_lander_outcome",
     "lunar_lander_shaping",
+    "lunar_lander_still",
 ]
 
 # gymnasium.envs.box2d.lunar_lander constants, in the observation's units.
@@ -118,6 +119,20 @@ def lunar_lander_engines_off(action: torch.Tensor) -> torch.Tensor:
     return (a[..., 0] <= 0) & (a[..., 1].abs() <= 0.5)
 
 
+def lunar_lander_still(observation: torch.Tensor, *, rest_speed: float = 0.01) -> torch.Tensor:
+    """``[*B]`` bool: a leg down and every speed (``vx``, ``vy``, spin) at most ``rest_speed``.
+
+    Examples:
+        >>> still = torch.tensor([0.0, 0.0, 0.005, 0.0, 0.0, -0.01, 0.0, 1.0])
+        >>> lunar_lander_still(torch.stack([still, still.clone().fill_(0.0)])).tolist()
+        [True, False]
+    """
+    vx, vy, spin = observation[..., 2], observation[..., 3], observation[..., 5]
+    speed = torch.maximum(torch.maximum(vx.abs(), vy.abs()), spin.abs())
+    leg_down = (observation[..., 6] > 0.5) | (observation[..., 7] > 0.5)
+    return leg_down & (speed <= rest_speed)
+
+
 def lunar_lander_outcome(
     observation: torch.Tensor,
     action: torch.Tensor | None = None,
@@ -147,9 +162,7 @@ def lunar_lander_outcome(
     # height of each hull corner above the body's centre: (px, py) rotated by the angle
     corner_dy = torch.stack([torch.sin(angle), torch.cos(angle)], -1) @ hull
     height_above_pad = y * _HALF_HEIGHT + _LEG_DOWN + corner_dy.amin(-1)
-    speed = torch.maximum(torch.maximum(vx.abs(), vy.abs()), spin.abs())
-    leg_down = (observation[..., 6] > 0.5) | (observation[..., 7] > 0.5)
-    at_rest = leg_down & (speed <= rest_speed)
+    at_rest = lunar_lander_still(observation, rest_speed=rest_speed)
     if action is not None:
         at_rest = at_rest & lunar_lander_engines_off(action)
     return {
@@ -214,6 +227,17 @@ class LunarLanderTermination(_FromState):
 
     A :data:`~torchrl_bv.envs.TerminationFn` for :class:`~torchrl_bv.envs.ModelEnv`.
 
+    **Woken** (``end_when_woken=True``, the default): a transition that fires an engine
+    from a still lander (:func:`lunar_lander_still` of the *current* observation) also ends
+    the imagined episode, without the rest's +100 (:class:`LunarLanderReward` pays it no
+    bonus: it is not at rest). gymnasium pays the +100 only after half a second of rest
+    without a firing (each firing wakes the body and restarts Box2D's sleep timer), while
+    the rest here comes at the first still step. Without this ending a trajectory that
+    fires at a still lander and is still again a few steps later earned the same +100 as
+    one that does not fire, so a planner's first action at rest was free; it fired the
+    side engines at random, and the real lander stood awake until the episode timed out
+    (``benchmarks/bench_landing.py``, issue #19).
+
     Keyword Args:
         observation_key (NestedKey): defaults to ``"observation"``.
         action_key (NestedKey): defaults to ``"action"`` (a lander firing an engine is not
@@ -221,6 +245,8 @@ class LunarLanderTermination(_FromState):
         rest_speed (float): largest speed of a lander at rest. Defaults to ``0.01``.
         contact_margin (float): height of the hull above the pad counted as contact.
             Defaults to ``0.01`` (Box2D's polygon skin).
+        end_when_woken (bool): end a transition that fires an engine from a still lander
+            (see above). Defaults to ``True``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -229,6 +255,17 @@ class LunarLanderTermination(_FromState):
         >>> t["next", "observation"] = s2
         >>> LunarLanderTermination()(t).squeeze(-1).tolist()
         [True, False]
+
+        A still lander that fires its side engine is woken:
+
+        >>> still = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]]).expand(2, 8)
+        >>> t = TensorDict(observation=still, action=torch.tensor([[0.0, 1.0], [0.0, 0.0]]),
+        ...                batch_size=[2])
+        >>> t["next", "observation"] = still
+        >>> LunarLanderTermination()(t).squeeze(-1).tolist(), t["next", "woken"].tolist()
+        ([True, True], [True, False])
+        >>> [round(r, 4) for r in LunarLanderReward()(t).squeeze(-1).tolist()]  # woken: fuel
+        [-0.03, 100.0]
     """
 
     def __init__(
@@ -238,6 +275,7 @@ class LunarLanderTermination(_FromState):
         action_key: NestedKey = KEYS.action,
         rest_speed: float = 0.01,
         contact_margin: float = 0.01,
+        end_when_woken: bool = True,
     ) -> None:
         super().__init__(
             observation_key=observation_key,
@@ -245,18 +283,32 @@ class LunarLanderTermination(_FromState):
             rest_speed=rest_speed,
             contact_margin=contact_margin,
         )
+        if not isinstance(end_when_woken, bool):
+            raise ValueError(f"end_when_woken must be a bool, got {end_when_woken!r}.")
+        self.end_when_woken = end_when_woken
 
     def forward(self, transition: TensorDictBase) -> torch.Tensor:
         """``[*B, 1]`` bool: the transition ends the episode.
 
         Also writes the three flags of :func:`lunar_lander_outcome` into ``transition``
         (``("next", "out_of_bounds")``, ...), so that :class:`LunarLanderReward`, called
-        after it by :class:`~torchrl_bv.envs.ModelEnv`, pays for the same outcome.
+        after it by :class:`~torchrl_bv.envs.ModelEnv`, pays for the same outcome, and
+        ``("next", "woken")`` (always false with ``end_when_woken=False``).
         """
         outcome = self.outcome(transition)
         for name in OUTCOME_KEYS:
             transition.set(("next", name), outcome[name])
         ended = outcome["out_of_bounds"] | outcome["crashed"] | outcome["at_rest"]
+        action = transition.get(self.action_key, None)
+        if self.end_when_woken and action is not None:
+            still = lunar_lander_still(
+                transition.get(self.observation_key), rest_speed=self.rest_speed
+            )
+            woken = still & ~lunar_lander_engines_off(action)
+            ended = ended | woken
+        else:
+            woken = torch.zeros_like(ended)
+        transition.set(("next", "woken"), woken)
         return ended.unsqueeze(-1)
 
 
