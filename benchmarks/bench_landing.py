@@ -133,7 +133,7 @@ def fly(setting: dict[str, Any], seed: int, max_steps: int, episode: int) -> dic
     mpc = MPCPolicy(planner)
     begin = time.process_time()
     try:
-        _, record = scored_episode(
+        episode_td, record = scored_episode(
             lander, real, mpc, seed=seed, max_steps=max_steps, episode=episode, mpc=mpc
         )
     finally:
@@ -143,6 +143,8 @@ def fly(setting: dict[str, Any], seed: int, max_steps: int, episode: int) -> dic
     record["planning_cpu_ms_per_step"] = 1e3 * record["planning_cpu_seconds"] / record["steps"]
     record["max_steps"] = max_steps
     record["rows"] = dict(oracle.counts)
+    # the actions flown, to replay the episode without planning (the real env is seeded)
+    record["actions"] = episode_td.get("action").tolist()
     return record
 
 
