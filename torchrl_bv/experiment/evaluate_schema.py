@@ -33,6 +33,7 @@ class PlannerConfig:
     temperature: float = 1.0
     particles: int = 1
     risk_q: float = 1.0
+    action_repeat: int = 1  # cem_warm only (recipes/planner/landing.yaml sets it)
 
 
 @dataclass

@@ -29,7 +29,7 @@ hydra:
       Example: torchrl-bv evaluate sweeps/lunar_lander_open_loop planner=cem episodes=20 yardsticks=[heuristic,random]
     footer: |-            # last lines of the help
       Keys of interest: planner=cem|mppi|cem_warm, planner.horizon, planner.population, planner.iterations, planner.elites,
-      planner.particles, planner.risk_q,
+      planner.particles, planner.risk_q, planner.action_repeat (cem_warm), planner=landing (docs/planning.md section 8),
       episodes, seed, max_steps, sample, yardsticks, include_diverged, overwrite. Run it again to continue.
   job:
     name: evaluate        # Hydra job name

@@ -8,7 +8,7 @@
 # plus the mbrl and planner nodes below.
 defaults:
   - train                 # the train recipe: recipe=<env>/<method>, model, loss, optimizer, meta, split, ...
-  - planner: cem_warm     # the MPC planner (torchrl_bv/recipes/planner/*.yaml): cem_warm | cem | mppi
+  - planner: landing      # the MPC planner (torchrl_bv/recipes/planner/*.yaml): landing (cem_warm, horizon 30) | cem_warm | cem | mppi
   - _self_
 
 dataset:
@@ -25,8 +25,7 @@ mbrl:
   max_steps: null         # steps per real episode at most; null = the environment's limit (LunarLander 1000, predator-prey 25)
   seed: ${seed}           # iteration i seeds the environment, the planner's draws and the noise with seed + 1 + i
 
-planner:                  # cem_warm's own options (the other planners take action_repeat=1 only)
-  action_repeat: 1        # steps each sampled perturbation of a candidate is held for (smoother candidates)
+planner:                  # cem_warm's own options; action_repeat (1 unless the preset sets it; landing: 5) is the preset's
   fill: repeat            # the step a shifted plan lacks: repeat (its last step again) | zero
   reset_std: true         # start every step from init_std (true) or from the refined std, shifted (false)
   init_std: 1.0           # std of the action sampling at a cold start (and at every step with reset_std)

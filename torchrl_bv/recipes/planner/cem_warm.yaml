@@ -1,6 +1,6 @@
 # CEM warm-started from the previous step's plan shifted by one step (torchrl_bv.envs.WarmCEMPlanner);
 # torchrl's CEMPlanner starts every step from scratch. Its own options (action_repeat, fill, reset_std,
-# init_std) are keys of `torchrl-bv mbrl` (recipes/mbrl.yaml); evaluate uses their defaults.
+# init_std) are keys of `torchrl-bv mbrl` (recipes/mbrl.yaml); evaluate takes action_repeat (default 1) only.
 name: cem_warm            # cem | mppi | cem_warm
 horizon: 10               # imagined steps per candidate plan (torchrl planning_horizon)
 population: 100           # candidate plans per iteration, rolled out as one batch (num_candidates)
