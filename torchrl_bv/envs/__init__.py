@@ -13,7 +13,10 @@
   previous step's plan shifted by one step; :class:`ResetPlannerOnInit` forgets that plan
   when an episode starts (:mod:`.warm_cem`);
 - :mod:`.episodes`: seeded episodes in the real environments, their scores and the
-  yardsticks (imported on use: it loads gymnasium and mpe2).
+  yardsticks (imported on use: it loads gymnasium and mpe2);
+- :mod:`.lunar_lander_oracle`: a diagnostic, not a world model: gymnasium's LunarLander
+  simulation with the planning interface of one, to plan with perfect dynamics
+  (imported on use).
 
 Which reward, termination, real environment and scores an environment uses is declared in
 the environment registry, :mod:`torchrl_bv.environments`.

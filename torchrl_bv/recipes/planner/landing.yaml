@@ -1,7 +1,7 @@
 # cem_warm sized to land LunarLander: with perfect dynamics (the Box2D oracle of
-# torchrl_bv.envs.lunar_lander_oracle) it touches down and comes to rest in every screened
-# episode, where the default 10-step horizon drifts out of the arena (docs/planning.md
-# section 8, benchmarks/bench_landing.py). The default planner of `torchrl-bv mbrl`.
+# torchrl_bv.envs.lunar_lander_oracle) it comes to rest in 9 of 10 episodes, 8 on the pad,
+# where a 10-step horizon drifts out of the arena in every one (docs/planning.md section 8,
+# benchmarks/bench_landing.py). The default planner of `torchrl-bv mbrl`.
 # 3 x 30 = 90 batched model calls of 50 candidates per real step (cem_warm: 30 of 100).
 name: cem_warm            # cem | mppi | cem_warm (the warm start: cem fails at this population)
 horizon: 30               # imagined steps per candidate plan (0.6 s; 10 and 20 steps crash or leave the arena)
