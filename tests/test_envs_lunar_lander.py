@@ -124,5 +124,53 @@ def test_hand_computed_terms():
 def test_options_are_checked():
     with pytest.raises(ValueError, match="rest_speed"):
         LunarLanderTermination(rest_speed=-1.0)
+    with pytest.raises(ValueError, match="^end_when_woken must be a bool"):
+        LunarLanderTermination(end_when_woken=1)
     with pytest.raises(ValueError, match="terminal_reward"):
         LunarLanderReward(terminal_reward=float("inf"))
+
+
+def test_a_lander_firing_an_engine_is_not_at_rest():
+    """gymnasium never puts a lander that fires to sleep: no +100, however still it stands.
+
+    A planner whose imagined episode ended "at rest" while it kept firing the side engines
+    stood still in the real environment until the episode timed out (issue #19).
+    """
+    import numpy as np
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    env = make_lunar_lander()
+    gym_env = env._env.unwrapped
+    s, _ = gym_env.reset(seed=0)
+    while not lunar_lander_outcome(torch.from_numpy(s))["at_rest"]:
+        s, _, terminated, _, _ = gym_env.step(heuristic(gym_env, s))
+        assert not terminated
+    steps = []
+    for k in range(100):  # weak side-engine pulses, alternating: the lander stays put
+        a = np.array([0.0, 0.51 if k % 2 else -0.51], dtype=np.float32)
+        s2, r, terminated, _, _ = gym_env.step(a)
+        assert not terminated and r < 100
+        steps.append((torch.from_numpy(s), torch.from_numpy(a), torch.from_numpy(s2)))
+        s = s2
+    obs, action, next_obs = (torch.stack(x) for x in zip(*steps))
+    t = TensorDict(observation=obs, action=action, batch_size=[100])
+    t["next", "observation"] = next_obs
+    assert lunar_lander_outcome(next_obs)["at_rest"].all()  # still, by the state alone
+    assert not lunar_lander_outcome(next_obs, action)["at_rest"].any()
+    # no +100: the imagined episode ends there, woken (a firing from a still lander)
+    judged = t.clone()
+    assert LunarLanderTermination()(judged).all() and judged["next", "woken"].all()
+    assert not judged["next", "at_rest"].any()
+    assert (LunarLanderReward()(judged) < 100).all()
+    assert not LunarLanderTermination(end_when_woken=False)(t.clone()).any()
+    # with the engines off it falls asleep within Box2D's half second, and is at rest
+    for _ in range(40):
+        s2, r, terminated, _, _ = gym_env.step(np.zeros(2))
+        if terminated:
+            break
+    assert terminated and r == 100
+    rest = TensorDict(observation=torch.from_numpy(s), action=torch.zeros(2), batch_size=[])
+    rest["next", "observation"] = torch.from_numpy(s2)
+    assert LunarLanderTermination()(rest).item() and not rest["next", "woken"].item()
+    assert LunarLanderReward()(rest).item() == 100.0
+    env.close()

@@ -13,7 +13,10 @@
   previous step's plan shifted by one step; :class:`ResetPlannerOnInit` forgets that plan
   when an episode starts (:mod:`.warm_cem`);
 - :mod:`.episodes`: seeded episodes in the real environments, their scores and the
-  yardsticks (imported on use: it loads gymnasium and mpe2).
+  yardsticks (imported on use: it loads gymnasium and mpe2);
+- :mod:`.lunar_lander_oracle`: a diagnostic, not a world model: gymnasium's LunarLander
+  simulation with the planning interface of one, to plan with perfect dynamics
+  (imported on use).
 
 Which reward, termination, real environment and scores an environment uses is declared in
 the environment registry, :mod:`torchrl_bv.environments`.
@@ -22,9 +25,11 @@ the environment registry, :mod:`torchrl_bv.environments`.
 from torchrl_bv.envs.lunar_lander import (
     LunarLanderReward,
     LunarLanderTermination,
+    lunar_lander_engines_off,
     lunar_lander_fuel,
     lunar_lander_outcome,
     lunar_lander_shaping,
+    lunar_lander_still,
 )
 from torchrl_bv.envs.model_env import ModelEnv, RewardFn, TerminationFn
 from torchrl_bv.envs.mpc import (
@@ -51,9 +56,11 @@ __all__ = [
     "TerminationFn",
     "WarmCEMPlanner",
     "check_planner_options",
+    "lunar_lander_engines_off",
     "lunar_lander_fuel",
     "lunar_lander_outcome",
     "lunar_lander_shaping",
+    "lunar_lander_still",
     "make_planner",
     "prey_distances",
 ]
