@@ -90,3 +90,20 @@ def cli(tmp_path, monkeypatch, capsys):
         return status, out, err
 
     return run
+
+
+@pytest.fixture
+def compose_train():
+    """``compose_train(*overrides, **kw)``: the train recipe composed by Hydra, as the CLI does."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    from torchrl_bv.experiment.rundir import register_resolvers
+    from torchrl_bv.experiment.schema import register_schemas
+
+    register_schemas()
+    register_resolvers()
+    GlobalHydra.instance().clear()
+    with initialize_config_module("torchrl_bv.recipes", version_base="1.3"):
+        yield lambda *overrides, **kw: compose("train", overrides=list(overrides), **kw)
+    GlobalHydra.instance().clear()

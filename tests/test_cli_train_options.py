@@ -5,15 +5,12 @@ import re
 
 import pytest
 import torch
-from hydra import compose, initialize_config_module
-from hydra.core.global_hydra import GlobalHydra
 
 from torchrl_bv.data import load_dataset, split_by_episode
 from torchrl_bv.experiment import train as train_module
 from torchrl_bv.experiment.device import resolve_device
 from torchrl_bv.experiment.errors import ConfigError
-from torchrl_bv.experiment.rundir import RunDirectory, register_resolvers
-from torchrl_bv.experiment.schema import register_schemas
+from torchrl_bv.experiment.rundir import RunDirectory
 from torchrl_bv.modules.normalizer import Normalizer
 from torchrl_bv.trainers import fit, load_checkpoint
 
@@ -82,16 +79,6 @@ def test_the_device_path_changes_no_number(cli, tmp_path, datasets, monkeypatch)
 
     _, model = load_world_model(RunDirectory(tmp_path / "plain"), device="meta")
     assert {p.device.type for p in [*model.parameters(), *model.buffers()]} == {"meta"}
-
-
-@pytest.fixture
-def compose_train():
-    register_schemas()
-    register_resolvers()
-    GlobalHydra.instance().clear()
-    with initialize_config_module("torchrl_bv.recipes", version_base="1.3"):
-        yield lambda *overrides: compose("train", overrides=list(overrides))
-    GlobalHydra.instance().clear()
 
 
 @pytest.fixture

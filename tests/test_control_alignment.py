@@ -187,22 +187,6 @@ EXPECTED = {  # name -> (class, w or horizon, shift)
 }
 
 
-@pytest.fixture
-def compose_train():
-    from hydra import compose, initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
-
-    from torchrl_bv.experiment.rundir import register_resolvers
-    from torchrl_bv.experiment.schema import register_schemas
-
-    register_schemas()
-    register_resolvers()
-    GlobalHydra.instance().clear()
-    with initialize_config_module("torchrl_bv.recipes", version_base="1.3"):
-        yield lambda *overrides, **kw: compose("train", overrides=list(overrides), **kw)
-    GlobalHydra.instance().clear()
-
-
 @pytest.mark.parametrize("env", ["lunar_lander", "predator_prey"])
 def test_control_presets_track_every_offline_objective(compose_train, env):
     from hydra.core.override_parser.overrides_parser import OverridesParser

@@ -316,24 +316,6 @@ def test_a_partial_study_lists_what_is_missing_and_computes_the_rest(
 # ----------------------------------------------------------------- the command line
 
 
-@pytest.fixture
-def compose_train():
-    from hydra import compose, initialize_config_module
-    from hydra.core.global_hydra import GlobalHydra
-
-    from torchrl_bv.experiment.rundir import register_resolvers
-    from torchrl_bv.experiment.schema import register_schemas
-
-    register_schemas()
-    register_resolvers()
-    GlobalHydra.instance().clear()
-    with initialize_config_module("torchrl_bv.recipes", version_base="1.3"):
-        yield lambda *overrides: OmegaConf.to_container(
-            compose("train", overrides=list(overrides)), resolve=True
-        )
-    GlobalHydra.instance().clear()
-
-
 def _run_dir(path, cfg, scalars, test, *, epochs=3, seconds=2.0):
     path.mkdir(parents=True)
     (path / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
@@ -345,6 +327,10 @@ def _run_dir(path, cfg, scalars, test, *, epochs=3, seconds=2.0):
     (path / "results.json").write_text(json.dumps(results))
 
 
+def _plain(cfg):
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
 def test_cli_on_the_layout_of_study_sh_paper(tmp_path, compose_train, bench):
     """The directories and configs of ``study.sh OUT paper`` (2 seeds), made-up numbers."""
     rng = np.random.default_rng(0)
@@ -352,7 +338,7 @@ def test_cli_on_the_layout_of_study_sh_paper(tmp_path, compose_train, bench):
     grid_name = "population.alpha=_0.0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0_"
     numbers = {}
     for loss in ("spmo", "idmo"):
-        base = compose_train("study=lunar_lander_alpha_grid", f"recipe=lunar_lander/{loss}")
+        base = _plain(compose_train("study=lunar_lander_alpha_grid", f"recipe=lunar_lander/{loss}"))
         for seed in (0, 1):
             for alpha in bench.GRID_ALPHAS:
                 cfg = base | {"seed": seed, "loss": base["loss"] | {"alpha": alpha}}
@@ -385,7 +371,7 @@ def test_cli_on_the_layout_of_study_sh_paper(tmp_path, compose_train, bench):
         for method in methods:
             for key, value in settings:
                 over = [f"study={preset}", f"recipe=lunar_lander/{method}", f"{key}={value}"]
-                base = compose_train(*over, *shift)
+                base = _plain(compose_train(*over, *shift))
                 for seed in (0, 1):
                     cfg = base | {"seed": seed, "split": base["split"] | {"seed": seed}}
                     objective = float(rng.random()) + 0.5

@@ -4,12 +4,8 @@ import itertools
 
 import pytest
 import torch
-from hydra import compose, initialize_config_module
-from hydra.core.global_hydra import GlobalHydra
 
 from torchrl_bv.experiment.build import build
-from torchrl_bv.experiment.rundir import register_resolvers
-from torchrl_bv.experiment.schema import register_schemas
 from torchrl_bv.recipes import RECIPES_DIR
 
 ENVS = ("lunar_lander", "predator_prey")
@@ -25,16 +21,6 @@ LOSSES = {
     "idmo_mo": "IDMOLoss",
     "spmo_mo": "SPMOLoss",
 }
-
-
-@pytest.fixture
-def compose_train():
-    register_schemas()
-    register_resolvers()
-    GlobalHydra.instance().clear()
-    with initialize_config_module("torchrl_bv.recipes", version_base="1.3"):
-        yield lambda *overrides, **kw: compose("train", overrides=list(overrides), **kw)
-    GlobalHydra.instance().clear()
 
 
 def test_defaults_are_the_reference_setup(compose_train):
