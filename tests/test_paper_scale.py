@@ -433,3 +433,58 @@ def test_the_scripts_examples(bench):
 
     result = doctest.testmod(bench)
     assert result.attempted >= 6 and result.failed == 0
+
+
+def test_a_split_with_fewer_windows_than_asked_still_matches_grid_and_meta(
+    tmp_path, compose_train, bench
+):
+    """check_horizon lowers num_sequences alike for the meta-objective and a tracked one.
+
+    A validation split of two episodes (12 and 15 transitions) holds 9 windows of H = 10
+    and 27 of H = 1, fewer than the 256 asked: the meta-optimised run at H = 10 records 9,
+    and so must the grid's tracked ``h10``, or the open-loop cell is "not compared".
+    """
+    from torchrl_bv.data.synthetic import example_transitions
+    from torchrl_bv.experiment.build import check_horizon
+    from torchrl_bv.report.grid import objective_key
+
+    validation = example_transitions(episode_length=[12, 15])
+    grid_cfg = compose_train("study=lunar_lander_alpha_grid", "recipe=lunar_lander/spmo")
+    meta_cfg = compose_train(
+        "study=lunar_lander_open_loop", "recipe=lunar_lander/spmo_mo", "meta_objective.horizon=10"
+    )
+    check_horizon(grid_cfg, validation)
+    check_horizon(meta_cfg, validation)
+    assert meta_cfg.meta_objective.num_sequences == 9
+    assert grid_cfg.val_objectives.h10.num_sequences == 9
+    assert grid_cfg.val_objectives.h1.num_sequences == 27
+    assert objective_key(_plain(meta_cfg.meta_objective)) == ("H", 10.0, "utopia", 9)
+    assert objective_key(_plain(grid_cfg.val_objectives.h10)) == ("H", 10.0, "utopia", 9)
+
+    root = tmp_path / "OUT" / "paper" / "lunar_lander"
+    grid, meta = _plain(grid_cfg), _plain(meta_cfg)
+    for seed in (0, 1):
+        for alpha in bench.GRID_ALPHAS:
+            cfg = grid | {"seed": seed, "loss": grid["loss"] | {"alpha": alpha}}
+            cfg["split"] = cfg["split"] | {"seed": seed}
+            _run_dir(
+                root / f"grid/spmo/seed={seed}/alpha={alpha:g}",
+                cfg,
+                {"val_meta": [1.0], "val_h10": [(alpha - 0.4) ** 2 + seed]},
+                {"meta_objective": 1.0, "meta_objective_h10": 10 * alpha},
+            )
+        cfg = meta | {"seed": seed, "split": meta["split"] | {"seed": seed}}
+        _run_dir(
+            root / f"open_loop/spmo_mo/seed={seed}",
+            cfg,
+            {"alpha_mean": [0.5], "val_meta": [1.0]},
+            {"meta_objective": 3.0 + seed},
+        )
+    summary, _ = bench.paper_scale_report(
+        tmp_path / "OUT", tmp_path / "rep", last_epochs=1, seeds={"lunar_lander": 2}
+    )
+    cells = {(c["cell"], c["setting"]): c for c in summary["envs"]["lunar_lander"]["paired"]}
+    h10 = cells[("open_loop", "H=10")]
+    assert h10.get("grid") == "SPMO", h10
+    assert [r["grid_alpha"] for r in h10["seeds"]] == [0.4, 0.4]  # val (a - 0.4)^2 + s
+    assert [r["difference"] for r in h10["seeds"]] == pytest.approx([3.0 - 4.0, 4.0 - 4.0])

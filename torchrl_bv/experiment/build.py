@@ -255,36 +255,55 @@ def check_horizon(cfg: DictConfig, validation: Any) -> None:
     NLL), so a window of ``horizon`` consecutive transitions is needed.
 
     ``meta_objective.num_sequences`` is lowered (with a warning) to the number of distinct
-    validation windows when it asks for more.
+    validation windows when it asks for more, and so is the ``num_sequences`` of every
+    tracked open-loop objective (``val_objectives``): the objective scores every distinct
+    window then anyway, and the resolved config records the estimate computed, the same
+    for a tracked objective as for the meta-objective it stands for (the report compares
+    runs by it: ``torchrl_bv.report.grid.objective_key``).
     """
     mo = cfg.get("meta_objective") or {}
-    if "horizon" not in mo:
-        return
-    import torch
+    if "horizon" in mo:
+        available = _windows(validation, int(mo.horizon))
+        if available == 0:
+            import torch
 
-    from torchrl_bv.data.keys import KEYS
+            from torchrl_bv.data.keys import KEYS
+
+            horizon = int(mo.horizon)
+            episode = validation.get(KEYS.episode)
+            longest = int(torch.unique(episode, return_counts=True)[1].max()) if len(episode) else 0
+            raise ConfigError(
+                f"meta_objective.horizon={horizon} is longer than every validation episode "
+                f"(needs {horizon} consecutive transitions, the longest has {longest})."
+            )
+        _lower_num_sequences("meta_objective", mo, available)
+    tracked = cfg.get("val_objectives") or {}
+    for name, node in tracked.items() if hasattr(tracked, "items") else ():
+        if hasattr(node, "get") and node.get("horizon") is not None:
+            available = _windows(validation, int(node.horizon))
+            if available > 0:  # none: the objective itself reports it
+                _lower_num_sequences(f"val_objectives.{name}", node, available)
+
+
+def _windows(validation: Any, horizon: int) -> int:
     from torchrl_bv.data.windows import window_starts
 
-    horizon = int(mo.horizon)
-    available = int(window_starts(validation, horizon=horizon).numel())
-    if available == 0:
-        episode = validation.get(KEYS.episode)
-        longest = int(torch.unique(episode, return_counts=True)[1].max()) if len(episode) else 0
-        raise ConfigError(
-            f"meta_objective.horizon={horizon} is longer than every validation episode "
-            f"(needs {horizon} consecutive transitions, the longest has {longest})."
-        )
-    wanted = mo.get("num_sequences")
+    return int(window_starts(validation, horizon=horizon).numel())
+
+
+def _lower_num_sequences(where: str, node: Any, available: int) -> None:
+    wanted = node.get("num_sequences")
     if wanted is not None and wanted > available:
         log.warning(
-            "meta_objective.num_sequences=%d exceeds the %d distinct validation windows for "
+            "%s.num_sequences=%d exceeds the %d distinct validation windows for "
             "horizon=%d: using %d",
+            where,
             wanted,
             available,
-            horizon,
+            int(node.horizon),
             available,
         )
-        mo.num_sequences = available
+        node.num_sequences = available
 
 
 def build(name: str, node: Any, *args: Any, **kwargs: Any) -> Any:
