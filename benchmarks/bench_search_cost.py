@@ -11,6 +11,16 @@ Reads the runs of ``benchmarks/study.sh OUT`` (nothing is trained here):
 * ``OUT/<env>_optuna/seed=S/tune.json`` (or ``--optuna DIR``): ``torchrl-bv tune`` (TPE +
   median pruner) over alpha at w = 0.5.
 
+or those of ``benchmarks/study.sh OUT paper`` (``--layout paper``; ``auto``, the default, reads
+this one when ``OUT/<env>_grid`` does not exist): ``OUT/paper/<env>/grid`` holds the grids of
+both losses (SPMO and IDMO, one population per seed), and every meta-optimised run of the
+``weighted``, ``open_loop``, ``raw_w`` and ``raw_h10`` cells is compared with the grid of its
+own loss, as ``bench_paper_scale.py`` matches them (``RunRecord.grid_signature``: SPMO+MO with
+the SPMO grid, IDMO+MO with IDMO's; its loading is reused), each setting once per grid
+(``w=0.5, SPMO grid``); a raw eq. 17 is scored on the grid from its raw mean and worst NLL
+(``bench_paper_scale.grid_score``); Optuna (``--optuna DIR``, default
+``OUT/paper/<env>/optuna``) against the SPMO grid.
+
 For every setting (w or H) and seed ``s``: the grid's best validation objective
 ``best_s = min_alpha J_s(alpha)`` (J: mean of the final ``--last`` epochs) and ``sd``, the
 standard deviation of ``best_s`` over seeds. A method *reaches* the grid's best when its
@@ -37,15 +47,21 @@ tune's per-trial seconds) and so includes the load of the machine while it ran.
 Usage::
 
     python benchmarks/bench_search_cost.py OUT [--env lunar_lander] [--json results.json]
+        [--layout auto|scaled|paper] [--optuna DIR] [--last 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import statistics
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from omegaconf import OmegaConf
 
@@ -189,100 +205,250 @@ def _row(name: str, family: str, rows: dict) -> str:
     return "   " + " | ".join(cells)
 
 
-def main() -> None:
+#: The cells of ``study.sh OUT paper`` that hold meta-optimised runs (below ``OUT/paper/<env>``).
+PAPER_TWIN_CELLS = ("weighted", "open_loop", "raw_w", "raw_h10")
+
+
+def _paper_scale():
+    """``benchmarks/bench_paper_scale.py`` as a module (it loads and matches the paper layout)."""
+    name = "bench_paper_scale"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+@dataclass
+class Grid:
+    """One fixed-alpha grid and the searches compared with it.
+
+    Attributes:
+        family: the grid's loss (its runs' method label, ``SPMO``), or None for the single
+            grid of the scaled-down layout (every search is compared with it).
+        members: seed -> alpha -> finished run.
+        signature: its :attr:`RunRecord.grid_signature` (None: the scaled-down layout).
+    """
+
+    family: str | None
+    members: dict[int, dict[float, RunRecord]]
+    signature: tuple | None = None
+
+    def compares(self, run: RunRecord) -> bool:
+        """Whether ``run`` is a search of this grid's loss and settings."""
+        return self.signature is None or run.grid_signature == self.signature
+
+
+@dataclass
+class Layout:
+    """What one environment of a study holds: its grids, the searches, Optuna's directory.
+
+    Attributes:
+        name: ``"scaled-down"`` (``OUT/<env>_grid`` ...) or ``"paper"`` (``OUT/paper/<env>/``).
+        grids: the fixed-alpha grids.
+        twins: a name -> the runs of that kind of search.
+        optuna: the directory of ``torchrl-bv tune``'s studies (may not exist).
+        scorer: how a grid member is scored (``score``; at the paper's scale
+            ``bench_paper_scale.grid_score``, which also gives the raw eq. 17).
+    """
+
+    name: str
+    grids: list[Grid]
+    twins: dict[str, list[RunRecord]]
+    optuna: Path
+    scorer: Callable[[RunRecord, tuple, str, int], float] = score
+
+
+def _by_seed(runs: list[RunRecord]) -> dict[int, dict[float, RunRecord]]:
+    out: dict[int, dict[float, RunRecord]] = {}
+    for run in runs:
+        out.setdefault(run.seed, {})[run.alpha] = run
+    return out
+
+
+def scaled_down_layout(study: Path, env: str) -> Layout:
+    """``OUT/<env>_grid``, ``_weighted``, ``_open_loop``, ``_frozen``, ``_meta_lr``, ``_optuna``."""
+    p = PREFIX[env]
+    twins = {
+        "twins": _runs(study / f"{p}_weighted") + _runs(study / f"{p}_open_loop"),
+        "twins, frozen policy (meta lr 0)": _runs(study / f"{p}_frozen"),
+        "twins, meta lr 1e-3": _runs(study / f"{p}_meta_lr"),
+    }
+    grids = [Grid(None, _by_seed(_runs(study / f"{p}_grid")))]
+    return Layout("scaled-down", grids, twins, study / f"{p}_optuna")
+
+
+def paper_layout(study: Path, env: str) -> Layout:
+    """``OUT/paper/<env>/``: both losses' grids, each search against the grid of its own loss.
+
+    The runs are read as ``bench_paper_scale.load_study`` reads them and matched to a grid
+    by :attr:`RunRecord.grid_signature` (SPMO+MO with the SPMO grid, IDMO+MO with IDMO's).
+    """
+    ps = _paper_scale()
+    root = ps.study_root(study) / env
+    loaded = ps.load_study(root, env, ps.DEFAULT_SEEDS.get(env, 1))
+    grids = []
+    for signature, members in loaded.grids().items():
+        family = next(r.family for by_alpha in members.values() for r in by_alpha.values())
+        grids.append(Grid(family, members, signature))
+    grids.sort(key=lambda g: str(g.family))
+    twins = [r for cell in PAPER_TWIN_CELLS for r in loaded.finished(cell) if r.meta]
+    return Layout("paper", grids, {"twins": twins}, root / "optuna", ps.grid_score)
+
+
+def find_layout(study: Path, env: str, layout: str = "auto") -> Layout:
+    """The layout ``layout`` names; ``auto``: scaled-down if ``OUT/<env>_grid`` exists, else paper.
+
+    Raises:
+        SystemExit: when the layout holds no finished grid run (one line).
+    """
+    p = PREFIX[env]
+    if layout == "auto":
+        layout = "scaled" if (study / f"{p}_grid").is_dir() else "paper"
+    if layout == "scaled":
+        found = scaled_down_layout(study, env)
+        where = study / f"{p}_grid"
+    else:
+        try:
+            found = paper_layout(study, env)
+        except RunDirectoryError as err:
+            raise SystemExit(str(err)) from None
+        where = study / "paper" / env / "grid"
+    if not any(g.members for g in found.grids):
+        raise SystemExit(f"{where}: no finished grid runs")
+    return found
+
+
+def search_cost(
+    study: Path,
+    env: str = "lunar_lander",
+    last: int = 5,
+    optuna: Path | None = None,
+    layout: str = "auto",
+) -> dict[str, Any]:
+    """Prints the tables of the module docstring and returns their numbers (``--json``)."""
+    found = find_layout(study, env, layout)
+    report: dict[str, Any] = {"env": env, "layout": found.name, "last_epochs": last}
+    report["settings"] = []
+    for grid in found.grids:
+        runs = [r for by_alpha in grid.members.values() for r in by_alpha.values()]
+        grid_alphas = sorted({r.alpha for r in runs})
+        alphas = ", ".join(f"{a:g}" for a in grid_alphas)
+        name = "grid" if grid.family is None else f"{grid.family} grid"
+        print(
+            f"{env} ({found.name} layout): {name} of {len(grid_alphas)} fixed alphas ({alphas}),"
+            f" seeds {sorted(grid.members)}; objective J = mean val objective of the final"
+            f" {last} epochs; 'reach' = within one seed-to-seed sd of the grid's best"
+        )
+        twins = {n: [r for r in rs if grid.compares(r)] for n, rs in found.twins.items()}
+        keys = sorted(
+            {objective_key(r.meta_objective) for rs in twins.values() for r in rs if r.meta}
+            - {None}
+        )
+        for key in keys:
+            entry = _setting(found, grid, key, grid_alphas, twins, last, optuna)
+            if entry is not None:
+                report["settings"].append(entry)
+    return report
+
+
+def _label(found: Layout, grid: Grid, key: tuple) -> str:
+    if grid.family is None:
+        return f"{key[0]}={key[1]:g}"
+    return f"{_paper_scale().setting_label(key)}, {grid.family} grid"
+
+
+def _setting(found, grid, key, grid_alphas, twins, last, optuna) -> dict[str, Any] | None:
+    label = _label(found, grid, key)
+    best, grid_cost, grid_test = {}, {}, {}
+    for seed, by_alpha in sorted(grid.members.items()):
+        values = {a: found.scorer(r, key, "val", last) for a, r in by_alpha.items()}
+        if len(values) < len(grid_alphas):
+            continue  # this seed's grid is not finished
+        values = {a: v for a, v in values.items() if math.isfinite(v)}
+        if not values:
+            continue  # the grid does not score this objective
+        alpha = min(values, key=values.get)
+        best[seed] = (alpha, values[alpha])
+        grid_test[seed] = found.scorer(by_alpha[alpha], key, "test", last)
+        grid_cost[seed] = (
+            sum(int(r.results["epochs"]) for r in by_alpha.values()),
+            sum(float(r.results["train_seconds"]) for r in by_alpha.values()),
+        )
+    if len(best) < 2:
+        if grid.family is not None:
+            print(f"\n== {label}: not compared (the grid scores it on {len(best)} seed(s))")
+        return None
+    sd = statistics.stdev(v for _, v in best.values())
+    entry = {
+        "setting": label,
+        "grid": {
+            "best_alpha": {s: a for s, (a, _) in best.items()},
+            "best_val": {s: v for s, (_, v) in best.items()},
+            "sd_of_best": sd,
+            "test_of_best": grid_test,
+            "model_epochs": {s: c[0] for s, c in grid_cost.items()},
+            "seconds": {s: c[1] for s, c in grid_cost.items()},
+        },
+        "methods": {},
+    }
+    if grid.family is not None:
+        entry["grid"]["family"] = grid.family
+    print(
+        f"\n== {label}: grid's best alpha per seed "
+        + ", ".join(f"{s}: {a:g} (J {v:.4g})" for s, (a, v) in best.items())
+        + f"; sd of the best over seeds {sd:.4g};"
+        f" grid cost {_median([c[0] for c in grid_cost.values()]):g} model-epochs,"
+        f" {_median([c[1] for c in grid_cost.values()]):.0f} s per seed"
+    )
+    print(f"   grid's chosen model, test objective: mean {_fmt(_mean(list(grid_test.values())))}")
+    header = (
+        "   method | family | seeds | final val J (mean) | test J (mean) | "
+        "within sd: final | reached | epoch ratio | wall ratio | "
+        "strict: final | reached | epoch ratio | wall ratio"
+    )
+    print(header)
+    for name, runs in twins.items():
+        families = sorted({r.method for r in runs})
+        for family in families:
+            rows = twin_costs(
+                [r for r in runs if r.method == family], key, best, sd, grid_cost, last
+            )
+            if not rows:
+                continue
+            print(_row(name, family, rows))
+            entry["methods"][f"{name}: {family}"] = rows
+    # Optuna tunes SPMO's alpha at w = 0.5 (study.sh's optuna part)
+    if key == ("w", 0.5, "utopia", None) and grid.family in (None, "SPMO"):
+        rows = optuna_costs(optuna or found.optuna, best, sd, grid_cost)
+        if rows:
+            print(_row("Optuna TPE + median pruner", "SPMO", rows))
+            entry["methods"]["optuna"] = rows
+    return entry
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("study", type=Path, help="OUT of benchmarks/study.sh")
     parser.add_argument("--env", default="lunar_lander", choices=sorted(PREFIX))
     parser.add_argument("--last", type=int, default=5, help="final epochs averaged (5)")
     parser.add_argument("--json", type=Path, default=None, help="write the numbers here")
-    parser.add_argument("--optuna", type=Path, default=None, help="default: OUT/<env>_optuna")
-    ns = parser.parse_args()
-    p = PREFIX[ns.env]
-    grid = _runs(ns.study / f"{p}_grid")
-    if not grid:
-        raise SystemExit(f"{ns.study / f'{p}_grid'}: no finished grid runs")
-    twins = {
-        "twins": _runs(ns.study / f"{p}_weighted") + _runs(ns.study / f"{p}_open_loop"),
-        "twins, frozen policy (meta lr 0)": _runs(ns.study / f"{p}_frozen"),
-        "twins, meta lr 1e-3": _runs(ns.study / f"{p}_meta_lr"),
-    }
-    keys = sorted(
-        {objective_key(r.meta_objective) for rs in twins.values() for r in rs if r.meta} - {None}
+    parser.add_argument(
+        "--optuna",
+        type=Path,
+        default=None,
+        help="default: OUT/<env>_optuna (paper: OUT/paper/<env>/optuna)",
     )
-    report = {"env": ns.env, "last_epochs": ns.last, "settings": []}
-    grid_alphas = sorted({r.alpha for r in grid})
-    alphas = ", ".join(f"{a:g}" for a in grid_alphas)
-    print(
-        f"{ns.env}: grid of {len(grid_alphas)} fixed alphas ({alphas}),"
-        f" seeds {sorted({r.seed for r in grid})}; objective J = mean val objective of the final"
-        f" {ns.last} epochs; 'reach' = within one seed-to-seed sd of the grid's best"
+    parser.add_argument(
+        "--layout",
+        default="auto",
+        choices=("auto", "scaled", "paper"),
+        help="scaled: OUT/<env>_grid ...; paper: OUT/paper/<env>/ of study.sh OUT paper; "
+        "auto (default): scaled if OUT/<env>_grid exists, else paper",
     )
-    for key in keys:
-        label = f"{key[0]}={key[1]:g}"
-        per_seed: dict[int, dict[float, RunRecord]] = {}
-        for run in grid:
-            per_seed.setdefault(run.seed, {})[run.alpha] = run
-        best, grid_cost, grid_test = {}, {}, {}
-        for seed, by_alpha in sorted(per_seed.items()):
-            values = {a: score(r, key, "val", ns.last) for a, r in by_alpha.items()}
-            if len(values) < len(grid_alphas):
-                continue  # this seed's grid is not finished
-            values = {a: v for a, v in values.items() if math.isfinite(v)}
-            alpha = min(values, key=values.get)
-            best[seed] = (alpha, values[alpha])
-            grid_test[seed] = score(by_alpha[alpha], key, "test", ns.last)
-            grid_cost[seed] = (
-                sum(int(r.results["epochs"]) for r in by_alpha.values()),
-                sum(float(r.results["train_seconds"]) for r in by_alpha.values()),
-            )
-        if len(best) < 2:
-            continue
-        sd = statistics.stdev(v for _, v in best.values())
-        entry = {
-            "setting": label,
-            "grid": {
-                "best_alpha": {s: a for s, (a, _) in best.items()},
-                "best_val": {s: v for s, (_, v) in best.items()},
-                "sd_of_best": sd,
-                "test_of_best": grid_test,
-                "model_epochs": {s: c[0] for s, c in grid_cost.items()},
-                "seconds": {s: c[1] for s, c in grid_cost.items()},
-            },
-            "methods": {},
-        }
-        print(
-            f"\n== {label}: grid's best alpha per seed "
-            + ", ".join(f"{s}: {a:g} (J {v:.4g})" for s, (a, v) in best.items())
-            + f"; sd of the best over seeds {sd:.4g};"
-            f" grid cost {_median([c[0] for c in grid_cost.values()]):g} model-epochs,"
-            f" {_median([c[1] for c in grid_cost.values()]):.0f} s per seed"
-        )
-        print(
-            f"   grid's chosen model, test objective: mean {_fmt(_mean(list(grid_test.values())))}"
-        )
-        header = (
-            "   method | family | seeds | final val J (mean) | test J (mean) | "
-            "within sd: final | reached | epoch ratio | wall ratio | "
-            "strict: final | reached | epoch ratio | wall ratio"
-        )
-        print(header)
-        for name, runs in twins.items():
-            families = sorted({r.method for r in runs})
-            for family in families:
-                rows = twin_costs(
-                    [r for r in runs if r.method == family], key, best, sd, grid_cost, ns.last
-                )
-                if not rows:
-                    continue
-                print(_row(name, family, rows))
-                entry["methods"][f"{name}: {family}"] = rows
-        if key == ("w", 0.5, "utopia", None):
-            optuna_dir = ns.optuna or ns.study / f"{p}_optuna"
-            rows = optuna_costs(optuna_dir, best, sd, grid_cost)
-            if rows:
-                print(_row("Optuna TPE + median pruner", "SPMO", rows))
-                entry["methods"]["optuna"] = rows
-        report["settings"].append(entry)
+    ns = parser.parse_args(argv)
+    report = search_cost(ns.study, ns.env, ns.last, ns.optuna, ns.layout)
     if ns.json is not None:
         ns.json.write_text(json.dumps(report, indent=2, default=str) + "\n")
         print(f"\nwritten to {ns.json}")

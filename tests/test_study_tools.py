@@ -355,6 +355,96 @@ def test_bench_search_cost_ratio_by_hand(tmp_path, fake_run_factory):
     assert "| 2/2 | 2/2 | 0.583 | 0.467 | 2/2 | 2/2 | 0.667 | 0.533" in out
 
 
+def test_bench_search_cost_on_the_paper_layout_each_loss_against_its_own_grid(
+    tmp_path, fake_run_factory
+):
+    """``OUT/paper/<env>/``: SPMO+MO against the SPMO grid, IDMO+MO against IDMO's."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tracked = {
+        "w0": {"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 0.0},
+        "w1": {"_target_": "torchrl_bv.meta.WeightedMeanWorst", "w": 1.0},
+    }
+    ll = tmp_path / "OUT" / "paper" / "lunar_lander"
+
+    def finish(run, seconds):
+        results = json.loads((run / "results.json").read_text())
+        results.update(epochs=4, train_seconds=seconds)
+        (run / "results.json").write_text(json.dumps(results))
+
+    # SPMO grid: J = 3 - alpha + 2 seed (best alpha 1, J 2 + 2 seed, sd sqrt(2)), 10 s a run;
+    # IDMO grid: J = 1 + alpha + seed (best alpha 0, J 1 + seed, sd sqrt(1/2)), 5 s a run
+    grids = {"SPMO": (lambda a, s: 3.0 - a + 2 * s, 10.0), "IDMO": (lambda a, s: 1.0 + a + s, 5.0)}
+    for family, (objective, seconds) in grids.items():
+        for seed in (0, 1):
+            for alpha in (0.0, 0.5, 1.0):
+                j = objective(alpha, seed)
+                run = fake_run_factory(
+                    ll / f"grid/{family.lower()}/seed={seed}/alpha={alpha:g}",
+                    label=family,
+                    meta=False,
+                    seed=seed,
+                    scalars={"val_meta": [j] * 4, "val_w0": [j] * 4, "val_w1": [j] * 4},
+                    test={"meta_objective": j, "meta_objective_w0": j, "meta_objective_w1": j},
+                    extra_cfg={"loss": {"alpha": alpha}, "val_objectives": tracked},
+                )
+                finish(run, seconds)
+    curves = {  # val_meta per epoch
+        "SPMO+MO": lambda s: [9.0, 5.0, 2.0 + 2 * s, 2.0 + 2 * s],
+        "IDMO+MO": lambda s: [9.0, 3.0, 1.0 + s, 1.0 + s],
+    }
+    for method, curve in curves.items():
+        for seed in (0, 1):
+            run = fake_run_factory(
+                ll / f"weighted/{method}/w=0.5,seed={seed}",
+                label=method,
+                seed=seed,
+                scalars={"alpha_mean": [0.6] * 4, "val_meta": curve(seed)},
+                test={"meta_objective": 2.5},
+                extra_cfg={"meta": {"num_samples": 1}},
+            )
+            finish(run, 16.0)
+    script = Path(__file__).parents[1] / "benchmarks" / "bench_search_cost.py"
+    out = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "OUT"), "--last", "2"]
+        + ["--json", str(tmp_path / "r.json")],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["layout"] == "paper"  # no OUT/ll_grid: read as the paper layout
+    settings = {e["setting"]: e for e in report["settings"]}
+    assert sorted(settings) == ["w=0.5, IDMO grid", "w=0.5, SPMO grid"]
+    spmo, idmo = settings["w=0.5, SPMO grid"], settings["w=0.5, IDMO grid"]
+    assert list(spmo["methods"]) == ["twins: SPMO+MO"]
+    assert list(idmo["methods"]) == ["twins: IDMO+MO"]
+    assert idmo["grid"]["best_alpha"] == {"0": 0.0, "1": 0.0}
+    assert idmo["grid"]["sd_of_best"] == pytest.approx(0.5**0.5)
+    # SPMO+MO as in the scaled-down test: reach at epochs 3 and 2
+    rows = spmo["methods"]["twins: SPMO+MO"]
+    assert rows["0"]["reach"] == 3 and rows["1"]["reach"] == 2
+    assert rows["0"]["epoch_ratio"] == pytest.approx(8 / 12)
+    # IDMO+MO, trailing 2-epoch means 9, 6, 2 + s/2, 1 + s against 1 + s + sqrt(1/2): seed 0
+    # reaches at epoch 3 (2 > 1.71; against the SPMO grid's 3.41 it would be epoch 2), seed 1
+    # at epoch 2 (2.5 <= 2.71); cost 2 twins x 4 of 12 model-epochs, 16 s x 3/4 of 15 s
+    rows = idmo["methods"]["twins: IDMO+MO"]
+    assert rows["0"]["reach"] == 3 and rows["1"]["reach"] == 2
+    assert rows["0"]["epoch_ratio"] == pytest.approx(8 / 12)
+    assert rows["1"]["wall_ratio"] == pytest.approx(16.0 * 3 / 4 / 15.0)
+    assert "lunar_lander (paper layout): IDMO grid of 3 fixed alphas" in out.stdout
+    # the scaled-down layout asked for where there is none: one line, no traceback
+    bad = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "OUT"), "--layout", "scaled"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode != 0 and "ll_grid: no finished grid runs" in bad.stderr
+    assert "Traceback" not in bad.stderr
+
+
 def test_bench_study_cost_reads_the_study_scale_from_study_sh():
     import sys
     from pathlib import Path
