@@ -488,3 +488,41 @@ def test_a_split_with_fewer_windows_than_asked_still_matches_grid_and_meta(
     assert h10.get("grid") == "SPMO", h10
     assert [r["grid_alpha"] for r in h10["seeds"]] == [0.4, 0.4]  # val (a - 0.4)^2 + s
     assert [r["difference"] for r in h10["seeds"]] == pytest.approx([3.0 - 4.0, 4.0 - 4.0])
+
+
+def test_a_run_whose_num_sequences_were_lowered_resumes_with_the_same_command(
+    tmp_path, compose_train
+):
+    """The saved config holds the lowered values; the same command (256) resumes it."""
+    from torchrl_bv.data.synthetic import example_transitions
+    from torchrl_bv.experiment.build import check_horizon
+    from torchrl_bv.experiment.errors import RunDirectoryError
+    from torchrl_bv.experiment.rundir import RunDirectory
+    from torchrl_bv.experiment.train import _check_same_config, check_lowered
+
+    validation = example_transitions(episode_length=[12, 15])  # 9 windows of H = 10
+    overrides = ("study=lunar_lander_alpha_grid", "recipe=lunar_lander/spmo")
+    first = compose_train(*overrides)
+    check_horizon(first, validation)
+    run_dir = RunDirectory(tmp_path / "run")
+    run_dir.path.mkdir()
+    run_dir.write_config(first)
+    again = compose_train(*overrides)  # asks 256 again
+    assert again.val_objectives.h10.num_sequences == 256
+    assert _check_same_config(run_dir, again) is None
+    check_horizon(again, validation)
+    check_lowered(run_dir, again)
+    # a run that asked for 5 of the 9 windows is not resumed with 256 (it would score 9)
+    fewer = compose_train(*overrides, "val_objectives.h10.num_sequences=5")
+    check_horizon(fewer, validation)
+    run_dir.write_config(fewer)
+    again = compose_train(*overrides)
+    assert _check_same_config(run_dir, again) is None
+    check_horizon(again, validation)
+    with pytest.raises(
+        RunDirectoryError, match=r"val_objectives.h10.num_sequences was 5 and is now 9"
+    ):
+        check_lowered(run_dir, again)
+    # any other change is refused before the data is loaded, as before
+    with pytest.raises(RunDirectoryError, match="val_objectives.h10.horizon was 10 and is now 9"):
+        _check_same_config(run_dir, compose_train(*overrides, "val_objectives.h10.horizon=9"))

@@ -256,6 +256,7 @@ def train_population(
         splits = single._split(cfg, dataset)
         check_splits(cfg, splits)
         check_horizon(cfg, splits.validation)
+        single.check_lowered(pop, cfg)
         torch.manual_seed(int(cfg.seed))
         population = {name: [m[name] for m in members] for name in members[0]}
         components = single._build_components(cfg, splits, optimizers, device, population)

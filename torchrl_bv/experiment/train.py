@@ -127,12 +127,52 @@ def _check_same_config(run_dir: RunDirectory, cfg: DictConfig) -> int | None:
                 f"{run_dir.path}: cannot resume, {key} was {before!r} and is now {after!r}; "
                 "a run can be extended (a larger train.epochs), not shortened."
             )
+        if _lowered(key, a.get(key), b.get(key)):
+            continue  # check_horizon lowers it again; check_lowered compares then
         if a.get(key) != b.get(key):
             raise RunDirectoryError(
                 f"{run_dir.path}: cannot resume, {key} was {a.get(key)!r} and is now "
                 f"{b.get(key)!r}; use the original overrides or another run directory."
             )
     return extended_from
+
+
+def _lowerable(key: str) -> bool:
+    """Whether ``key`` is a ``num_sequences`` that :func:`check_horizon` may lower."""
+    parts = key.split(".")
+    return parts[-1] == "num_sequences" and (
+        parts[:-1] == ["meta_objective"] or (len(parts) == 3 and parts[0] == "val_objectives")
+    )
+
+
+def _lowered(key: str, saved: Any, now: Any) -> bool:
+    return _lowerable(key) and isinstance(saved, int) and isinstance(now, int) and saved < now
+
+
+def check_lowered(run_dir: RunDirectory, cfg: DictConfig) -> None:
+    """After :func:`check_horizon`: a resumed run's ``num_sequences`` are the ones it saved.
+
+    The saved configuration records the values :func:`check_horizon` lowered to the
+    split's windows, so :func:`_check_same_config` lets a larger value asked again pass
+    (the same command reruns the run) and this compares once the split is known.
+    """
+    if not run_dir.config_path.is_file():
+        return
+    saved = OmegaConf.to_container(run_dir.read_config(), resolve=True)
+    now = OmegaConf.to_container(cfg, resolve=True)
+    nodes = [("meta_objective", saved.get("meta_objective"), now.get("meta_objective"))]
+    for name, node in (now.get("val_objectives") or {}).items():
+        nodes.append(
+            (f"val_objectives.{name}", (saved.get("val_objectives") or {}).get(name), node)
+        )
+    for where, before, after in nodes:
+        before, after = (before or {}).get("num_sequences"), (after or {}).get("num_sequences")
+        if before != after:
+            raise RunDirectoryError(
+                f"{run_dir.path}: cannot resume, {where}.num_sequences was {before!r} and is "
+                f"now {after!r} (for this split's windows); use the original overrides or "
+                "another run directory."
+            )
 
 
 class _RunState(NamedTuple):
@@ -300,6 +340,7 @@ def _train_locked(
         splits = _split(cfg, dataset)
         check_splits(cfg, splits)
         check_horizon(cfg, splits.validation)
+        check_lowered(run_dir, cfg)
         torch.manual_seed(int(cfg.seed))
         components = _build_components(cfg, splits, optimizers, device)
         splits = _to_device(splits, device)
