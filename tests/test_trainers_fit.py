@@ -210,27 +210,32 @@ def test_checkpoints_are_written_while_the_next_epoch_trains(tmp_path, monkeypat
 
     import torchrl_bv.files.atomic as atomic
 
-    real_fsync, next_epoch = os.fsync, threading.Event()
+    real_fsync = os.fsync
+    epochs = 3
+    started = [threading.Event() for _ in range(epochs + 1)]  # started[k]: epoch k began
     waited = []
 
-    def slow_fsync(fd):  # a disk that only finishes once the next epoch has started
-        waited.append(next_epoch.wait(timeout=3))
-        next_epoch.clear()
+    def slow_fsync(fd):  # a disk that finishes epoch k's checkpoint once epoch k + 1 started
+        k = len(waited)  # the checkpoints are written in epoch order, one fsync each
+        waited.append(started[k + 1].wait(timeout=1 if k + 1 == epochs else 30))
         real_fsync(fd)
 
     monkeypatch.setattr(atomic.os, "fsync", slow_fsync)
     twins = _twins()
     real_epoch = twins.train_epoch
+    calls = []
 
     def train_epoch(*args):
-        next_epoch.set()  # no effect unless a checkpoint write is waiting for it
+        calls.append(None)
+        started[len(calls) - 1].set()
         return real_epoch(*args)
 
     twins.train_epoch = train_epoch
     ckpt = tmp_path / "ckpt"
-    fit(twins, TRAIN, VAL, epochs=3, logger=None, checkpoint_dir=ckpt, progress=False)
-    # epochs 0 and 1's checkpoints were finished by the epochs after them; the last one
-    # (no epoch after it) timed out, and fit waited for it before returning
+    fit(twins, TRAIN, VAL, epochs=epochs, logger=None, checkpoint_dir=ckpt, progress=False)
+    # epochs 0 and 1's checkpoints were finished while the epochs after them trained (with a
+    # blocking write they would have waited in vain); the last one (no epoch after it) timed
+    # out, and fit waited for it before returning
     assert waited == [True, True, False]
     assert load_checkpoint(ckpt / CHECKPOINT_NAME)["epoch"] == 3
     assert not list(ckpt.glob(".*tmp"))
