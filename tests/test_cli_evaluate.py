@@ -159,3 +159,21 @@ def test_evaluate_is_refused_in_one_line_without_a_model(cli, tmp_path, fake_run
     assert status == 2 and "yardsticks" in err
     status, _, err = cli("evaluate", run, "episodes=many")
     assert status == 2 and "episodes" in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_evaluation_written_before_action_repeat_existed_continues(tmp_path):
+    from torchrl_bv.experiment.errors import RunDirectoryError
+    from torchrl_bv.experiment.evaluate import _saved_episodes
+
+    old_planner = {"name": "cem", "horizon": 10, "population": 100}
+    path = tmp_path / "evaluation.json"
+    record = {
+        "settings": {"env": "lunar_lander", "planner": old_planner},
+        "episodes": [{"episode": 0}],
+    }
+    path.write_text(json.dumps(record))
+    now = {"env": "lunar_lander", "planner": {**old_planner, "action_repeat": 1}}
+    assert _saved_episodes(path, now, overwrite=False) == [{"episode": 0}]
+    now["planner"]["action_repeat"] = 5  # another setting than the one those episodes flew
+    with pytest.raises(RunDirectoryError, match="planner"):
+        _saved_episodes(path, now, overwrite=False)

@@ -132,6 +132,20 @@ def test_resume_extends_a_finished_run_and_skips_it_otherwise(cli, tmp_path):
     assert status == 2 and "mbrl.episodes was 1 and is now 2" in err
 
 
+def test_resume_accepts_a_num_sequences_lowered_to_the_split(cli, tmp_path):
+    # 600 transitions leave fewer validation windows than the 256 asked: check_horizon lowers
+    # num_sequences and config.yaml records what was used; the same command must continue
+    run_dir = tmp_path / "run"
+    args = (*LUNAR, "meta_objective=open_loop", "meta_objective.horizon=3")
+    assert cli("mbrl", *args, f"hydra.run.dir={run_dir}")[0] == 0
+    assert "num_sequences: 256" not in (run_dir / "config.yaml").read_text()
+    status, _, err = cli(
+        "mbrl", *args, "resume=true", "mbrl.iterations=3", f"hydra.run.dir={run_dir}"
+    )
+    assert status == 0, err
+    assert [r[ONLINE_KEYS.iteration] for r in _records(run_dir)] == [0, 1, 2]
+
+
 @pytest.mark.parametrize(
     "overrides, message",
     [

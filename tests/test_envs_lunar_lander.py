@@ -14,6 +14,7 @@ from torchrl_bv.envs import (
     lunar_lander_shaping,
 )
 from torchrl_bv.envs.closed_loop import HeuristicPilot, make_lunar_lander, run_episode
+from torchrl_bv.envs.lunar_lander import WOKEN_KEY
 
 PAD = 0.2
 
@@ -159,7 +160,7 @@ def test_a_lander_firing_an_engine_is_not_at_rest():
     assert not lunar_lander_outcome(next_obs, action)["at_rest"].any()
     # no +100: the imagined episode ends there, woken (a firing from a still lander)
     judged = t.clone()
-    assert LunarLanderTermination()(judged).all() and judged["next", "woken"].all()
+    assert LunarLanderTermination()(judged).all() and judged["next", WOKEN_KEY].all()
     assert not judged["next", "at_rest"].any()
     assert (LunarLanderReward()(judged) < 100).all()
     assert not LunarLanderTermination(end_when_woken=False)(t.clone()).any()
@@ -171,6 +172,6 @@ def test_a_lander_firing_an_engine_is_not_at_rest():
     assert terminated and r == 100
     rest = TensorDict(observation=torch.from_numpy(s), action=torch.zeros(2), batch_size=[])
     rest["next", "observation"] = torch.from_numpy(s2)
-    assert LunarLanderTermination()(rest).item() and not rest["next", "woken"].item()
+    assert LunarLanderTermination()(rest).item() and not rest["next", WOKEN_KEY].item()
     assert LunarLanderReward()(rest).item() == 100.0
     env.close()

@@ -220,6 +220,8 @@ class _FromState(nn.Module):
 
 #: Where :class:`LunarLanderTermination` writes the outcome it decided on (in ``"next"``).
 OUTCOME_KEYS = ("out_of_bounds", "crashed", "at_rest")
+#: Where it writes whether a still lander was woken by an engine (in ``"next"``).
+WOKEN_KEY = "woken"
 
 
 class LunarLanderTermination(_FromState):
@@ -308,7 +310,7 @@ class LunarLanderTermination(_FromState):
             ended = ended | woken
         else:
             woken = torch.zeros_like(ended)
-        transition.set(("next", "woken"), woken)
+        transition.set(("next", WOKEN_KEY), woken)
         return ended.unsqueeze(-1)
 
 

@@ -516,6 +516,7 @@ class LunarLanderOracle(nn.Module):
         for env in self._copies:
             env.close()
         self._copies, self._fresh = [], []
+        self._last = np.full((0, OBSERVATION_DIM), np.nan, dtype=np.float32)  # nothing continues
 
 
 class _OracleOutput(nn.Module):

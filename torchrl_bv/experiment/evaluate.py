@@ -350,6 +350,10 @@ def summarise_episodes(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+#: Planner keys added after evaluations were first written, with the value those ran with.
+_PLANNER_KEYS_ADDED = {"action_repeat": 1}
+
+
 def _saved_episodes(path: Path, settings: dict[str, Any], overwrite: bool) -> list[dict]:
     """The episodes already in ``path`` (none: start afresh), refused if set up otherwise."""
     if not path.is_file() or overwrite:
@@ -362,6 +366,8 @@ def _saved_episodes(path: Path, settings: dict[str, Any], overwrite: bool) -> li
             f"{path}: not a readable evaluation ({type(err).__name__}: {err}); delete it or "
             "pass overwrite=true."
         ) from None
+    if isinstance(saved.get("planner"), dict):  # written before a planner key existed
+        saved["planner"] = {**_PLANNER_KEYS_ADDED, **saved["planner"]}
     for key in sorted(set(saved) | set(settings)):
         if saved.get(key) != settings.get(key):
             raise RunDirectoryError(

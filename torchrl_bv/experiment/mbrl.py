@@ -42,11 +42,13 @@ from torchrl_bv.experiment.train import (
     _build_components,
     _check_logger,
     _extra_loggers,
+    _lowered,
     _only_hydra_files,
     _optimizer_options,
     _output_dir,
     _remove_empty_parents,
     _write_hydra_record,
+    check_lowered,
 )
 from torchrl_bv.names import MBRL_DATASET_DIR, MBRL_FILE
 
@@ -157,7 +159,9 @@ def _check_run_dir(run_dir: RunDirectory, cfg: DictConfig) -> bool:
         saved = _flat(OmegaConf.to_container(run_dir.read_config(), resolve=True))
         now = _flat(OmegaConf.to_container(cfg, resolve=True))
         for key in sorted(set(saved) | set(now)):
-            if key not in MBRL_IGNORED_ON_RESUME and saved.get(key) != now.get(key):
+            if key in MBRL_IGNORED_ON_RESUME or _lowered(key, saved.get(key), now.get(key)):
+                continue  # a lowered num_sequences is compared by check_lowered, split known
+            if saved.get(key) != now.get(key):
                 raise RunDirectoryError(
                     f"{run_dir.path}: cannot resume, {key} was {saved.get(key)!r} and is now "
                     f"{now.get(key)!r}; use the original overrides or another run directory."
@@ -312,6 +316,7 @@ def _mbrl_locked(cfg: DictConfig, run_dir: RunDirectory) -> list[dict[str, Any]]
             ) from None
         check_splits(cfg, splits)
         check_horizon(cfg, splits.validation)
+        check_lowered(run_dir, cfg)
         torch.manual_seed(int(cfg.seed))
         components = _build_components(cfg, splits, optimizers, device)
         _check_noise(cfg, environment, _policy(cfg, environment, components["model"])[1])

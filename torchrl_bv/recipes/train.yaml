@@ -61,8 +61,8 @@ train:
   progress: true          # show a tqdm progress bar
   compile: false          # true: every mini-batch's step (model, loss, backward, t-Adam) as one torch.compile'd
                           # graph, compiled once per run: epochs in 0.42-0.49x the time on CPU after 10-60 s of compiling
-                          # (a population's step of all members too: 0.54-0.65x at 11 members)
-                          # (benchmarks/README.md), equal to eager within 1e-4 but not bitwise; false by
+                          # (benchmarks/README.md; a population's step of all members too: 0.54-0.65x at
+                          # 11 members), equal to eager within 1e-4 but not bitwise; false by
                           # default so that runs stay bitwise those of the reference study (and smoke runs
                           # do not pay the compilation); falls back to eager (one log line) if it fails
 
