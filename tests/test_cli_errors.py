@@ -67,6 +67,23 @@ def test_config_errors(cli, tmp_path, args, needles):
     assert not run_dir.exists()  # nothing half-written
 
 
+def test_tracked_horizon_longer_than_every_validation_episode(cli, tmp_path, datasets):
+    run_dir = tmp_path / "run"
+    status, _, err = cli(
+        "train",
+        "recipe=predator_prey/spmo",
+        "profile=smoke",
+        f"dataset.path={datasets['predator_prey']}",
+        "+val_objectives.h40._target_=torchrl_bv.meta.OpenLoopNLL",
+        "+val_objectives.h40.horizon=40",
+        f"hydra.run.dir={run_dir}",
+    )
+    _one_line_error(
+        status, err, "val_objectives.h40.horizon=40 is longer than every validation episode"
+    )
+    assert not run_dir.exists()
+
+
 def test_horizon_longer_than_every_validation_episode(cli, tmp_path, datasets):
     run_dir = tmp_path / "run"
     status, _, err = cli(

@@ -261,28 +261,29 @@ def check_horizon(cfg: DictConfig, validation: Any) -> None:
     for a tracked objective as for the meta-objective it stands for (the report compares
     runs by it: ``torchrl_bv.report.grid.objective_key``).
     """
+    nodes = []
     mo = cfg.get("meta_objective") or {}
     if "horizon" in mo:
-        available = _windows(validation, int(mo.horizon))
+        nodes.append(("meta_objective", mo))
+    tracked = cfg.get("val_objectives") or {}
+    for name, node in tracked.items() if hasattr(tracked, "items") else ():
+        if hasattr(node, "get") and node.get("horizon") is not None:
+            nodes.append((f"val_objectives.{name}", node))
+    for where, node in nodes:
+        available = _windows(validation, int(node.horizon))
         if available == 0:
             import torch
 
             from torchrl_bv.data.keys import KEYS
 
-            horizon = int(mo.horizon)
+            horizon = int(node.horizon)
             episode = validation.get(KEYS.episode)
             longest = int(torch.unique(episode, return_counts=True)[1].max()) if len(episode) else 0
             raise ConfigError(
-                f"meta_objective.horizon={horizon} is longer than every validation episode "
+                f"{where}.horizon={horizon} is longer than every validation episode "
                 f"(needs {horizon} consecutive transitions, the longest has {longest})."
             )
-        _lower_num_sequences("meta_objective", mo, available)
-    tracked = cfg.get("val_objectives") or {}
-    for name, node in tracked.items() if hasattr(tracked, "items") else ():
-        if hasattr(node, "get") and node.get("horizon") is not None:
-            available = _windows(validation, int(node.horizon))
-            if available > 0:  # none: the objective itself reports it
-                _lower_num_sequences(f"val_objectives.{name}", node, available)
+        _lower_num_sequences(where, node, available)
 
 
 def _windows(validation: Any, horizon: int) -> int:
